@@ -24,10 +24,11 @@ class YOLOPC:
     """A YOLO-PC network with its image size and the checkpoint it came from (if any)."""
 
     def __init__(self, model: YOLOPose, imgsz: int = 640,
-                 checkpoint: dict[str, Any] | None = None) -> None:
+                 checkpoint: dict[str, Any] | None = None, path: Path | None = None) -> None:
         self.model = model
         self.imgsz = imgsz
         self.checkpoint = checkpoint or {}
+        self.path = path
 
     @classmethod
     def from_preset(cls, name: str, **overrides: Any) -> YOLOPC:
@@ -43,7 +44,7 @@ class YOLOPC:
         """Restore the exact network of a checkpoint written by yolopc."""
         checkpoint = load_checkpoint(Path(path))
         model = model_from_checkpoint(checkpoint, source=str(path))
-        return cls(model, int(checkpoint.get("imgsz", 640)), checkpoint)
+        return cls(model, int(checkpoint.get("imgsz", 640)), checkpoint, Path(path))
 
     def save(self, path: str | Path, **extra: Any) -> Path:
         """Write a checkpoint (atomically) that :meth:`load` restores."""
@@ -71,6 +72,7 @@ class YOLOPC:
         best = run / "weights" / "best.pt"
         loaded = YOLOPC.load(best if best.exists() else run / "weights" / "last.pt")
         self.model, self.imgsz, self.checkpoint = loaded.model, loaded.imgsz, loaded.checkpoint
+        self.path = loaded.path
         return run
 
     def val(self, data: str | Path, split: str = "val", imgsz: int | None = None,
@@ -90,3 +92,50 @@ class YOLOPC:
         self.model.to(torch_device)
         return evaluate(self.model, loader, torch_device, conf=conf, iou=iou, max_det=max_det,
                         sigmas=dataset.info.eval_oks_sigmas, progress=progress)
+
+    def predict(self, source: Any, conf: float = 0.25, iou: float = 0.45, kpt_conf: float = 0.5,
+                imgsz: int | None = None, device: str = "cpu", batch: int = 8,
+                max_det: int = 300, depth: Any = None, camera: Any = None,
+                stream: bool = False) -> Any:
+        """Shoots, grades, keypoints and poses in images: a list of
+        :class:`~yolopc.inference.results.Results`, one per image or video frame (an iterator
+        with ``stream=True``).
+
+        source: an image or video file, a folder, a glob, an (H, W, 3) uint8 BGR array, or a
+        list of these. depth: a folder of depth maps (``NAME_depth.png``, mm), or an (H, W)
+        array for a single array source; camera: intrinsics (dict with fx, fy, cx, cy, or a
+        camera.json path). Both are needed for 3D.
+        """
+        import numpy as np
+
+        from yolopc.inference.predictor import Predictor, TorchBackend, read_camera
+
+        imgsz = imgsz or self.imgsz
+        if imgsz % 64:
+            raise ValueError(f"imgsz {imgsz}: must be a multiple of 64 (the largest stride)")
+        if camera is not None and not isinstance(camera, dict):
+            camera = read_camera(camera)
+        predictor = Predictor(TorchBackend(self.model, imgsz, device), conf, iou, kpt_conf,
+                              max_det, batch)
+        if isinstance(depth, np.ndarray):
+            if not isinstance(source, np.ndarray):
+                raise ValueError("a depth array goes with a single image array; for files "
+                                 "pass the folder of their depth maps")
+            return predictor.predict_arrays([source], depths=[depth], camera=camera)
+        sources = [source] if isinstance(source, (str, Path, np.ndarray)) else list(source)
+        results = predictor.stream(sources, depth=depth, camera=camera)
+        return results if stream else list(results)
+
+    def export(self, format: str = "onnx", path: str | Path | None = None,
+               imgsz: int | None = None, dynamic: bool = False, opset: int = 17) -> Path:
+        """Write the network as ONNX (decoded head output; NMS stays outside) with the class
+        names, keypoints, anchors and image size in its metadata. Default path: the
+        checkpoint's, with ``.onnx``."""
+        if format != "onnx":
+            raise ValueError(f"unknown export format {format!r}; supported: onnx")
+        from yolopc.export.onnx import export_onnx
+
+        if path is None:
+            path = self.path.with_suffix(".onnx") if self.path else Path("yolopc.onnx")
+        return export_onnx(self.model, Path(path), imgsz or self.imgsz, dynamic=dynamic,
+                           opset=opset)

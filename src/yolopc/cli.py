@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from yolopc import __version__, schema
+from yolopc.cli_deploy import add_export, add_predict, add_serve
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -286,36 +287,26 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def add_demo(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="run the pipeline end to end on synthetic scenes")
+    p = sub.add_parser("demo", help="the whole pipeline on synthetic scenes: data, training, "
+                       "evaluation, prediction")
     p.add_argument("--out", type=Path, default=Path("demo"), help="working folder (default demo)")
-    p.add_argument("--images", type=int, default=40, help="synthetic photos (default 40)")
-    p.add_argument("--size", type=_size, default=(640, 480), help="WxH (default 640x480)")
+    p.add_argument("--minutes", type=float, default=5.0, help="training budget (default 5)")
+    p.add_argument("--images", type=int, default=60, help="synthetic photos (default 60)")
+    p.add_argument("--size", type=_size, default=(384, 288), help="WxH (default 384x288)")
+    p.add_argument("--imgsz", type=int, default=256, help="network input (default 256)")
+    p.add_argument("--difficulty", choices=("easy", "normal", "hard"), default="easy")
+    p.add_argument("--workers", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run_demo)
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    from yolopc.data.analyze import analyze_dataset, format_summary
-    from yolopc.data.augment import augment_dataset, format_augment_report
-    from yolopc.data.convert import ConvertOptions, convert_labelme, format_report
-    from yolopc.data.synth import synthesize
+    from yolopc.demo import DemoOptions
+    from yolopc.demo import run_demo as demo
 
-    print("yolopc demo: synthetic scenes -> convert -> augment -> analyze dataset.\n"
-          "(Training, evaluation and prediction join this demo as they land.)\n")
-    labelme_dir, dataset_dir = args.out / "labelme", args.out / "dataset"
-    print(f"[1/4] synth: {args.images} scenes into {labelme_dir}")
-    synthesize(labelme_dir, args.images, seed=args.seed, size=args.size, progress=True)
-    print(f"[2/4] convert: {labelme_dir} -> {dataset_dir}")
-    report = convert_labelme(labelme_dir, dataset_dir,
-                             ConvertOptions(seed=args.seed, overwrite=True))
-    print(format_report(report))
-    train = report.images.get("train", 0)
-    print(f"[3/4] augment: train split {train} -> {2 * train} images")
-    print(format_augment_report(augment_dataset(dataset_dir, 2 * train, seed=args.seed,
-                                                progress=True)))
-    print(f"[4/4] analyze dataset: {dataset_dir}")
-    print(format_summary(analyze_dataset(dataset_dir)))
-    print(f"\nlook at {dataset_dir / 'analysis'} for the labelled sample grid")
+    demo(DemoOptions(out=args.out, minutes=args.minutes, images=args.images, size=args.size,
+                     imgsz=args.imgsz, difficulty=args.difficulty, workers=args.workers,
+                     seed=args.seed))
     return 0
 
 
@@ -327,8 +318,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="yolopc", description="YOLO-PC: tea shoot detection, grading and pose estimation")
     parser.add_argument("--version", action="version", version=f"yolopc {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in (add_synth, add_convert, add_augment, add_analyze, add_train, add_val, add_info,
-                add_demo):
+    for add in (add_synth, add_convert, add_augment, add_analyze, add_train, add_val,
+                add_predict, add_export, add_serve, add_info, add_demo):
         add(sub)
     return parser
 

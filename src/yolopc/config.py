@@ -34,6 +34,9 @@ class TrainConfig:
     exist_ok: bool = False
     resume: bool | str = False
     patience: int = 50
+    time_limit: float = 0.0
+    """Minutes of training (0: no limit). After the first epoch the epoch count is lowered to
+    what fits, so the learning-rate schedule still runs to its end."""
     # optimisation
     optimizer: str = "SGD"
     lr0: float = 0.01

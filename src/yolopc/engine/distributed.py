@@ -64,6 +64,15 @@ def broadcast_flag(flag: bool) -> bool:
     return bool(value.item())
 
 
+def broadcast_int(value: int) -> int:
+    """Rank 0's ``value`` on every rank (e.g. the epoch count a time limit allows)."""
+    if not torch_dist.is_initialized():
+        return value
+    tensor = torch.tensor([int(value)])
+    torch_dist.broadcast(tensor, src=0)
+    return int(tensor.item())
+
+
 def wrap(model: nn.Module, device: torch.device) -> nn.Module:
     """The model wrapped in DDP when distributed (SyncBatchNorm across ranks), else itself."""
     if not is_distributed():

@@ -242,6 +242,7 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
     sigmas = train_set.info.eval_oks_sigmas
     stale = 0 if checkpoint is None else checkpoint["train_state"].get("stale_epochs", 0)
 
+    fit_started = time.time()
     for epoch in range(start_epoch, config.epochs):
         started = time.time()
         seed_everything(config.seed + epoch)
@@ -292,6 +293,14 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
             if config.patience and stale >= config.patience:
                 log(f"no improvement for {stale} epochs (patience {config.patience}); stopping")
                 stop = True
+        if config.time_limit and epoch == start_epoch:
+            per_epoch = time.time() - fit_started
+            fits = dist.broadcast_int(start_epoch + max(1, int(config.time_limit * 60 / per_epoch)))
+            if fits < config.epochs:
+                config.epochs = fits
+                log(f"time limit {config.time_limit:g} min: training {config.epochs} epochs "
+                    f"({per_epoch:.0f} s each)")
+        stop = stop or epoch + 1 >= config.epochs
         if dist.broadcast_flag(stop):
             break
     dist.cleanup()

@@ -7,12 +7,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from yolopc import schema
 from yolopc.data.formats import Shoots
+
+if TYPE_CHECKING:
+    from yolopc.inference.results import Results
 
 
 def bgr(colour: str) -> tuple[int, int, int]:
@@ -79,22 +83,51 @@ def draw_shoots(
     return canvas
 
 
+def draw_predictions(image_bgr: np.ndarray, results: Results,
+                     line_width: int | None = None) -> np.ndarray:
+    """A copy of the image with predicted shoots: boxes with grade and confidence, keypoints
+    at or above the keypoint threshold with their pose lines, and the overall angle
+    (``+12 deg``: the tip leans right) written under each box."""
+    keypoints = results.keypoints.copy()
+    usable = keypoints[..., 2] >= results.kpt_conf
+    keypoints[..., 2] = np.where(usable, schema.VISIBLE, schema.ABSENT)
+    shoots = Shoots(classes=results.classes, boxes=results.boxes, keypoints=keypoints,
+                    occlusion=np.full(len(results), np.nan))
+    canvas = draw_shoots(image_bgr, shoots, scores=list(results.scores), line_width=line_width)
+    height, width = canvas.shape[:2]
+    thickness = line_width or max(2, round((height + width) / 2 * 0.003))
+    for class_id, box, pose in zip(results.classes, results.boxes, results.poses()):
+        angle = pose["overall_angle_deg"]
+        if angle is None:
+            continue
+        colour = bgr(schema.CLASS_COLOURS[schema.CLASS_NAMES[int(class_id)]])
+        _draw_label(canvas, f"{angle:+.0f} deg", (int(box[0]), int(box[3])), colour, thickness,
+                    below=True)
+    return canvas
+
+
 def _pixel(keypoint: np.ndarray) -> tuple[int, int]:
     """The (column, row) of the pixel holding a keypoint's (x, y)."""
     return int(math.floor(keypoint[0])), int(math.floor(keypoint[1]))
 
 
 def _draw_label(
-    canvas: np.ndarray, text: str, corner: tuple[int, int], colour: tuple, thickness: int
+    canvas: np.ndarray, text: str, corner: tuple[int, int], colour: tuple, thickness: int,
+    below: bool = False,
 ) -> None:
-    """White text on a filled tab in ``colour``, above the box corner (inside when no room)."""
+    """White text on a filled tab in ``colour``, above the box corner (inside when no room);
+    with ``below``, under the corner (inside when no room)."""
     font_scale = thickness / 3
     font_thickness = max(1, thickness - 1)
     (text_w, text_h), baseline = cv2.getTextSize(
         text, cv2.FONT_HERSHEY_SIMPLEX, font_scale, font_thickness
     )
     x, y = corner
-    top = y - text_h - baseline if y - text_h - baseline >= 0 else y
+    tab_h = text_h + baseline
+    if below:
+        top = y if y + tab_h <= canvas.shape[0] else y - tab_h
+    else:
+        top = y - tab_h if y - tab_h >= 0 else y
     cv2.rectangle(canvas, (x, top), (x + text_w, top + text_h + baseline), colour, cv2.FILLED)
     cv2.putText(
         canvas,

@@ -1,0 +1,104 @@
+"""Post-processing in numpy for deployment: the decoded predictions of one image -> shoots.
+
+The same steps as :func:`yolopc.inference.postprocess.postprocess` (which evaluation runs in
+torch): score = objectness x best class probability, confidence filter, class-aware greedy NMS,
+at most ``max_det`` shoots, and each shoot keeps only the keypoint slots its class owns. This
+module needs numpy alone, so the ONNX Runtime path of the predictor runs without torch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from yolopc import schema
+
+
+@dataclass
+class RawShoots:
+    """Shoots of one image.
+
+    boxes: (M, 4) xyxy pixels; scores: (M,); classes: (M,) int64;
+    keypoints: (M, K, 3) x, y pixels and confidence 0-1, slots the class does not own all zero.
+    """
+
+    boxes: np.ndarray
+    scores: np.ndarray
+    classes: np.ndarray
+    keypoints: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.scores)
+
+
+def box_iou_one_to_many(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """IoU of one (4,) xyxy box with (N, 4) boxes -> (N,)."""
+    top_left = np.maximum(box[:2], boxes[:, :2])
+    bottom_right = np.minimum(box[2:], boxes[:, 2:])
+    inter = np.clip(bottom_right - top_left, 0, None).prod(axis=1)
+    area = np.clip(box[2:] - box[:2], 0, None).prod()
+    areas = np.clip(boxes[:, 2:] - boxes[:, :2], 0, None).prod(axis=1)
+    union = area + areas - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+
+
+def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """Greedy NMS: indices of the kept boxes, by descending score (as ``torchvision.ops.nms``:
+    a box is dropped when its IoU with a kept, higher-scoring box is above the threshold)."""
+    order = np.argsort(-scores, kind="stable")
+    keep = []
+    while order.size:
+        best = order[0]
+        keep.append(best)
+        if order.size == 1:
+            break
+        rest = order[1:]
+        order = rest[box_iou_one_to_many(boxes[best], boxes[rest]) <= iou_threshold]
+    return np.asarray(keep, np.int64)
+
+
+def batched_nms(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray,
+                iou_threshold: float) -> np.ndarray:
+    """NMS within each class (boxes of different classes never suppress each other), by
+    offsetting every class into its own coordinate range, as torchvision does."""
+    if boxes.size == 0:
+        return np.zeros((0,), np.int64)
+    offsets = classes.astype(np.float64)[:, None] * (float(boxes.max()) + 1.0)
+    return nms(boxes.astype(np.float64) + offsets, scores, iou_threshold)
+
+
+def postprocess_image(predictions: np.ndarray, conf_threshold: float = 0.25,
+                      iou_threshold: float = 0.45, max_det: int = 300,
+                      max_candidates: int = 30000) -> RawShoots:
+    """(N, 5 + C + 3K) decoded predictions of one image (boxes xyxy px, objectness, class
+    scores, keypoints (x, y, conf) x K) -> its shoots after filtering and NMS."""
+    num_classes = schema.NUM_CLASSES
+    boxes = predictions[:, :4]
+    class_scores = predictions[:, 5:5 + num_classes]
+    classes = class_scores.argmax(axis=1)
+    scores = predictions[:, 4] * class_scores[np.arange(len(classes)), classes]
+    keep = np.flatnonzero(scores > conf_threshold)
+    if keep.size > max_candidates:
+        keep = keep[np.argsort(-scores[keep], kind="stable")[:max_candidates]]
+    chosen = keep[batched_nms(boxes[keep], scores[keep], classes[keep], iou_threshold)][:max_det]
+    keypoints = predictions[chosen, 5 + num_classes:].reshape(len(chosen), -1, 3)
+    owned = np.asarray(schema.CLASS_KEYPOINT_MASK, bool)[classes[chosen]]
+    keypoints = np.where(owned[..., None], keypoints, 0.0)
+    return RawShoots(boxes[chosen].astype(np.float64), scores[chosen].astype(np.float64),
+                     classes[chosen].astype(np.int64), keypoints.astype(np.float64))
+
+
+def scale_shoots(shoots: RawShoots, ratio: tuple[float, float], pad: tuple[float, float],
+                 width: int, height: int) -> RawShoots:
+    """Letterboxed pixels -> the original image's pixels: ``(p - pad) / ratio``; boxes are
+    clipped to the ``width`` x ``height`` image, keypoints are not (a tip may leave the frame).
+    Absent slots stay zero."""
+    ratio_xy, pad_xy = np.asarray(ratio, np.float64), np.asarray(pad, np.float64)
+    boxes = ((shoots.boxes.reshape(-1, 2, 2) - pad_xy) / ratio_xy).reshape(-1, 4)
+    boxes[:, 0::2] = boxes[:, 0::2].clip(0, width)
+    boxes[:, 1::2] = boxes[:, 1::2].clip(0, height)
+    keypoints = shoots.keypoints.copy()
+    owned = np.asarray(schema.CLASS_KEYPOINT_MASK, bool)[shoots.classes]
+    keypoints[..., :2] = np.where(owned[..., None], (keypoints[..., :2] - pad_xy) / ratio_xy, 0.0)
+    return RawShoots(boxes, shoots.scores, shoots.classes, keypoints)

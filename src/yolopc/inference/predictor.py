@@ -1,0 +1,221 @@
+"""The predictor: images in, :class:`~yolopc.inference.results.Results` out.
+
+    >>> predictor = Predictor(load_backend("best.pt"), conf=0.25)
+    >>> for result in predictor.stream(["photos/"]):
+    ...     print(result.to_json())
+
+Each frame is letterboxed exactly as the training loader does (resize the long side to
+``imgsz``, centre on a grey square), batches of frames go through the network together, the
+numpy post-processing of :mod:`yolopc.inference.nms` keeps the shoots, and they are mapped back
+to the frame's own pixels. Two backends give the same decoded array ``(B, N, 5 + C + 3K)``:
+:class:`TorchBackend` (a checkpoint) and ``OnnxPoseModel`` (an exported ``.onnx``, which needs
+only numpy and onnxruntime). Nothing here imports torch unless the torch backend is chosen.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Iterator, Mapping
+from pathlib import Path
+from typing import Any, Protocol
+
+import cv2
+import numpy as np
+
+from yolopc.data.formats import Shoots
+from yolopc.data.imageio import ImageReadError
+from yolopc.data.transforms import pad_to_square, resize_long_side
+from yolopc.inference.nms import postprocess_image, scale_shoots
+from yolopc.inference.results import Results
+from yolopc.inference.sources import Frame, Source, iter_frames
+
+
+class Backend(Protocol):
+    """A network that maps images (B, 3, S, S) float32 RGB 0-1 to decoded predictions."""
+
+    imgsz: int
+
+    def __call__(self, images: np.ndarray) -> np.ndarray: ...
+
+
+class TorchBackend:
+    """A yolopc network in eval mode, fused (implicit layers and BatchNorm folded)."""
+
+    def __init__(self, model: Any, imgsz: int, device: str = "cpu", fuse: bool = True) -> None:
+        import copy
+
+        import torch
+
+        from yolopc.engine.fit import select_device
+        from yolopc.export.onnx import DecodedOutput
+
+        self.device = select_device(device)
+        network = copy.deepcopy(model).float().eval()
+        if fuse:
+            network.fuse()
+        self.network = DecodedOutput(network).to(self.device).eval()
+        self.imgsz = imgsz
+        self._torch = torch
+
+    def __call__(self, images: np.ndarray) -> np.ndarray:
+        with self._torch.inference_mode():
+            batch = self._torch.from_numpy(np.ascontiguousarray(images)).to(self.device)
+            return self.network(batch).float().cpu().numpy()
+
+
+def load_backend(weights: str | Path, backend: str = "auto", device: str = "cpu",
+                 threads: int | None = None) -> Backend:
+    """A backend for ``weights``: ``torch`` for a checkpoint (``.pt``), ``onnx`` for an
+    exported model. With ``backend="onnx"`` and a ``.pt``, the ``.onnx`` beside it is used."""
+    weights = Path(weights)
+    if backend == "auto":
+        backend = "onnx" if weights.suffix.lower() == ".onnx" else "torch"
+    if backend == "onnx":
+        from yolopc.inference.onnx_runtime import OnnxPoseModel
+
+        onnx_path = weights if weights.suffix.lower() == ".onnx" else weights.with_suffix(".onnx")
+        if not onnx_path.is_file():
+            raise FileNotFoundError(f"{onnx_path}: no ONNX model; write it with "
+                                    f"`yolopc export --weights {weights} --format onnx`")
+        providers = ["CUDAExecutionProvider", "CPUExecutionProvider"] if device != "cpu" else None
+        return OnnxPoseModel(onnx_path, threads=threads, providers=providers)
+    if backend != "torch":
+        raise ValueError(f"unknown backend {backend!r}; choose torch or onnx")
+    if weights.suffix.lower() == ".onnx":
+        raise ValueError(f"{weights}: an ONNX file needs --backend onnx")
+    from yolopc.api import YOLOPC
+
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+    loaded = YOLOPC.load(weights)
+    return TorchBackend(loaded.model, loaded.imgsz, device)
+
+
+def letterbox_image(image: np.ndarray, imgsz: int) -> tuple[np.ndarray, tuple, tuple]:
+    """(H, W, 3) uint8 BGR -> ((3, S, S) float32 RGB 0-1, ratio (x, y), pad (left, top))."""
+    resized, _, ratio = resize_long_side(image, Shoots(), imgsz)
+    square, _, pad = pad_to_square(resized, Shoots(), imgsz)
+    rgb = cv2.cvtColor(square, cv2.COLOR_BGR2RGB).transpose(2, 0, 1)
+    return np.ascontiguousarray(rgb, np.float32) / 255.0, ratio, pad
+
+
+def read_depth(path: Path, image_size: tuple[int, int]) -> np.ndarray:
+    """A depth map (16-bit PNG in mm, or ``.npy``) whose (width, height) must be ``image_size``."""
+    if path.suffix.lower() == ".npy":
+        depth = np.load(path)
+    else:
+        depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if depth is None or depth.ndim != 2:
+        raise ImageReadError(f"{path}: not a single-channel depth map")
+    if (depth.shape[1], depth.shape[0]) != tuple(image_size):
+        raise ValueError(f"{path}: depth map is {depth.shape[1]}x{depth.shape[0]} but its image "
+                         f"is {image_size[0]}x{image_size[1]}")
+    return depth
+
+
+def find_depth(depth_dir: Path, image_path: Path) -> Path | None:
+    """The depth map of an image in ``depth_dir``: ``NAME_depth.png``, ``NAME.png`` or
+    ``NAME.npy`` (``yolopc synth`` writes ``NAME_depth.png``)."""
+    stem = image_path.stem
+    for name in (f"{stem}_depth.png", f"{stem}.png", f"{stem}.npy"):
+        candidate = depth_dir / name
+        if candidate.is_file() and candidate != image_path:
+            return candidate
+    return None
+
+
+def read_camera(path: str | Path) -> dict[str, float]:
+    """Pinhole intrinsics from a JSON file with ``fx``, ``fy``, ``cx``, ``cy`` (pixels)."""
+    path = Path(path)
+    try:
+        camera = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise ValueError(f"{path}: cannot read camera intrinsics ({error})") from None
+    missing = [key for key in ("fx", "fy", "cx", "cy") if key not in camera]
+    if missing:
+        raise ValueError(f"{path}: camera intrinsics lack {', '.join(missing)}")
+    return camera
+
+
+class Predictor:
+    """Runs a backend over images and returns :class:`Results` in the images' own pixels.
+
+    conf: lowest shoot confidence; iou: NMS IoU per class; kpt_conf: keypoints below it count as
+    missing for the pose; max_det: most shoots per image; batch: frames per forward pass.
+    """
+
+    def __init__(self, backend: Backend, conf: float = 0.25, iou: float = 0.45,
+                 kpt_conf: float = 0.5, max_det: int = 300, batch: int = 8,
+                 keep_images: bool = True) -> None:
+        self.backend = backend
+        self.imgsz = int(backend.imgsz)
+        self.conf, self.iou, self.kpt_conf, self.max_det = conf, iou, kpt_conf, max_det
+        self.batch = max(1, int(batch))
+        self.keep_images = keep_images
+
+    def predict_arrays(self, images: list[np.ndarray], names: list[str] | None = None,
+                       depths: list[np.ndarray | None] | None = None,
+                       camera: Mapping[str, float] | None = None,
+                       frames: list[int | None] | None = None) -> list[Results]:
+        """Predict on (H, W, 3) uint8 BGR images in one forward pass."""
+        if not images:
+            return []
+        inputs, maps = zip(*(self._prepare(image) for image in images))
+        outputs = self.backend(np.stack(inputs))
+        results = []
+        for i, (image, (ratio, pad)) in enumerate(zip(images, maps)):
+            height, width = image.shape[:2]
+            shoots = postprocess_image(outputs[i], self.conf, self.iou, self.max_det)
+            results.append(Results(
+                image=names[i] if names else f"array_{i}", width=width, height=height,
+                shoots=scale_shoots(shoots, ratio, pad, width, height), kpt_conf=self.kpt_conf,
+                frame=frames[i] if frames else None,
+                depth=depths[i] if depths else None,
+                camera=dict(camera) if camera is not None else None,
+                original=image if self.keep_images else None))
+        return results
+
+    def _prepare(self, image: np.ndarray) -> tuple[np.ndarray, tuple]:
+        tensor, ratio, pad = letterbox_image(image, self.imgsz)
+        return tensor, (ratio, pad)
+
+    def stream(self, sources: Iterable[Source], depth: str | Path | None = None,
+               camera: Mapping[str, float] | None = None,
+               on_error: Any = None) -> Iterator[Results]:
+        """Results frame by frame over files, folders, globs, videos and arrays.
+
+        depth: a folder of depth maps (see :func:`find_depth`), used with ``camera``. Frames that
+        cannot be read are passed to ``on_error(frame)`` (default: raise ``ValueError``).
+        """
+        pending: list[Frame] = []
+        for frame in iter_frames(sources):
+            if frame.error:
+                if on_error is None:
+                    raise ValueError(frame.error)
+                on_error(frame)
+                continue
+            pending.append(frame)
+            if len(pending) == self.batch:
+                yield from self._run(pending, depth, camera)
+                pending = []
+        yield from self._run(pending, depth, camera)
+
+    def _run(self, frames: list[Frame], depth_dir: str | Path | None,
+             camera: Mapping[str, float] | None) -> list[Results]:
+        depths = None
+        if depth_dir is not None and camera is not None:
+            depths = []
+            for frame in frames:
+                found = find_depth(Path(depth_dir), frame.path) if frame.path else None
+                size = (frame.image.shape[1], frame.image.shape[0])
+                depths.append(read_depth(found, size) if found else None)
+        return self.predict_arrays([f.image for f in frames], [f.name for f in frames],
+                                   depths, camera, [f.frame for f in frames])
+
+    def __call__(self, sources: Source | Iterable[Source], **kwargs: Any) -> list[Results]:
+        """All results as a list (use :meth:`stream` for long videos)."""
+        if isinstance(sources, (str, Path, np.ndarray)):
+            sources = [sources]
+        return list(self.stream(sources, **kwargs))

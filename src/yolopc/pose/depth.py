@@ -1,0 +1,196 @@
+"""Shoots in 3D: keypoints back-projected with a depth map and pinhole intrinsics (DESIGN.md 3).
+
+Pixel convention (the same as ``yolopc.data.synth``): pixel (col, row) covers
+``[col, col + 1) x [row, row + 1)``, so a keypoint at (u, v) reads the depth pixel
+``col = floor(u), row = floor(v)`` and the window around it; the pinhole model uses (u, v)
+itself: ``X = (u - cx) Z / fx``, ``Y = (v - cy) Z / fy``. The camera frame is x right, y down,
+z forward (away from the camera); all 3D outputs are millimetres, rounded to
+``LENGTH_DECIMALS``, angles degrees rounded to ``ANGLE_DECIMALS``.
+
+A depth is valid when it is finite and above 0 (0 is how depth cameras say "no reading").
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from yolopc import schema
+from yolopc.pose.geometry import (
+    ANGLE_DECIMALS,
+    LENGTH_DECIMALS,
+    angle_between_deg,
+    as_keypoints,
+    class_name_of,
+    measured_lines,
+    segment_length,
+)
+
+DEPTH_UNIT_SCALE: dict[str, float] = {"mm": 1.0, "m": 1000.0}
+"""Factor that turns a depth map in the camera's ``depth_unit`` into millimetres."""
+CAMERA_UP = (0.0, -1.0, 0.0)
+"""The camera's up direction (its -Y axis), used when no gravity vector is given."""
+
+REASON_LOW_CONFIDENCE = "below keypoint confidence"
+REASON_NOT_FINITE = "keypoint position is not finite"
+REASON_OUTSIDE = "outside the depth map"
+
+
+def _reason_no_depth(window: int) -> str:
+    return f"no valid depth in the {window}x{window} window"
+
+
+def _intrinsics(camera: Mapping[str, float], depth_mm: np.ndarray) -> tuple[float, ...]:
+    """(fx, fy, cx, cy, scale to mm) from ``camera``, checked against the depth map's size."""
+    missing = [key for key in ("fx", "fy", "cx", "cy") if key not in camera]
+    if missing:
+        raise ValueError(f"camera is missing {', '.join(missing)} (needs fx, fy, cx, cy)")
+    fx, fy, cx, cy = (float(camera[key]) for key in ("fx", "fy", "cx", "cy"))
+    if not all(math.isfinite(value) for value in (fx, fy, cx, cy)) or fx <= 0 or fy <= 0:
+        raise ValueError(f"camera intrinsics must be finite with fx, fy > 0, got "
+                         f"fx={fx}, fy={fy}, cx={cx}, cy={cy}")
+    height, width = depth_mm.shape
+    if "width" in camera or "height" in camera:
+        cam_w, cam_h = camera.get("width", width), camera.get("height", height)
+        if (int(cam_w), int(cam_h)) != (width, height):
+            raise ValueError(f"camera is {cam_w}x{cam_h} (width x height) but the depth map "
+                             f"is {width}x{height}")
+    unit = camera.get("depth_unit", "mm")
+    if unit not in DEPTH_UNIT_SCALE:
+        raise ValueError(f"unknown depth_unit {unit!r}; choose one of "
+                         f"{', '.join(DEPTH_UNIT_SCALE)}")
+    return fx, fy, cx, cy, DEPTH_UNIT_SCALE[unit]
+
+
+def _depth_map(depth_mm: np.ndarray) -> np.ndarray:
+    depth = np.asarray(depth_mm)
+    if depth.ndim != 2 or depth.size == 0:
+        raise ValueError(f"depth map must be a non-empty (H, W) array, got shape {depth.shape}")
+    return depth
+
+
+def _check_window(window: int) -> int:
+    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or (
+            window < 1 or window % 2 == 0):
+        raise ValueError(f"window must be a positive odd integer, got {window!r}")
+    return int(window)
+
+
+def _point(u: float, v: float, depth: np.ndarray, intrinsics: tuple[float, ...],
+           window: int) -> tuple[np.ndarray | None, str | None]:
+    """Unrounded (3,) camera-frame point in mm of pixel position (u, v), or (None, reason)."""
+    if not (math.isfinite(u) and math.isfinite(v)):
+        return None, REASON_NOT_FINITE
+    fx, fy, cx, cy, scale = intrinsics
+    height, width = depth.shape
+    col, row = math.floor(u), math.floor(v)
+    if not (0 <= col < width and 0 <= row < height):
+        return None, REASON_OUTSIDE
+    half = window // 2
+    patch = depth[max(0, row - half):row + half + 1, max(0, col - half):col + half + 1]
+    values = patch.astype(np.float64).ravel() * scale
+    values = values[np.isfinite(values) & (values > 0)]
+    if values.size == 0:
+        return None, _reason_no_depth(window)
+    z = float(np.median(values))
+    return np.array([(u - cx) * z / fx, (v - cy) * z / fy, z]), None
+
+
+def _listed(vector: np.ndarray) -> list[float]:
+    return [round(float(value), LENGTH_DECIMALS) + 0.0 for value in vector]
+
+
+def back_project(u: float, v: float, depth_mm: np.ndarray, camera: Mapping[str, float],
+                 window: int = 5) -> tuple[list[float] | None, str | None]:
+    """Pixel position (u, v) (x right, y down, pixels) -> camera-frame [X, Y, Z] in mm.
+
+    depth_mm: (H, W) any numeric dtype, in the camera's ``depth_unit`` (mm unless it says "m");
+    camera: fx, fy, cx, cy, optionally width, height (must match the map: ValueError otherwise)
+    and depth_unit. Z is the median of the valid depths in the ``window`` x ``window`` square
+    (odd) centred on pixel (floor(u), floor(v)), clipped to the image. Returns (point, None), or
+    (None, reason): "outside the depth map", "no valid depth in the 5x5 window",
+    "keypoint position is not finite".
+    """
+    depth = _depth_map(depth_mm)
+    point, reason = _point(float(u), float(v), depth, _intrinsics(camera, depth),
+                           _check_window(window))
+    return (None, reason) if point is None else (_listed(point), None)
+
+
+def _up_direction(gravity: Sequence[float] | None) -> np.ndarray:
+    """Unit "up" in the camera frame: -gravity normalised, or the camera's -Y axis."""
+    if gravity is None:
+        return np.array(CAMERA_UP)
+    vector = np.asarray(gravity, dtype=np.float64)
+    norm = float(np.linalg.norm(vector)) if vector.shape == (3,) else 0.0
+    if not math.isfinite(norm) or norm == 0.0:
+        raise ValueError(f"gravity must be a finite, non-zero 3-vector (camera frame, pointing "
+                         f"down), got {gravity!r}")
+    return -vector / norm
+
+
+def shoot_3d(class_id: int, keypoints: np.ndarray, depth_mm: np.ndarray,
+             camera: Mapping[str, float], kpt_conf: float = 0.5, window: int = 5,
+             gravity: Sequence[float] | None = None) -> dict[str, Any]:
+    """One shoot in 3D, camera frame, millimetres.
+
+    keypoints: (6, 3) x, y pixels, confidence (schema order; slots the class does not own are
+    ignored); depth_mm, camera, window: as in :func:`back_project`; gravity: optional (3,)
+    vector pointing down in the camera frame (any length). Keypoints below ``kpt_conf`` or with
+    non-finite x, y are never back-projected. Returns::
+
+        {"keypoints_mm": {owned name: [X, Y, Z] | None},
+         "picking_point_3d_mm": [X, Y, Z] | None,
+         "overall_vector_mm": [dx, dy, dz] | None,    # picking_point -> bud_top
+         "overall_angle_3d_deg": float | None,        # unsigned, [0, 180], to "up": -gravity
+                                                      # normalised, else the camera's -Y axis
+         "lengths_mm": {line name: float | None, ..., "overall_pose_line": float | None},
+         "reasons": {owned name without a 3D point: why}}
+    """
+    class_name = class_name_of(class_id)
+    array = as_keypoints(keypoints)
+    depth = _depth_map(depth_mm)
+    intrinsics = _intrinsics(camera, depth)
+    window = _check_window(window)
+    up = _up_direction(gravity)
+
+    points: dict[str, np.ndarray] = {}
+    reasons: dict[str, str] = {}
+    for name in schema.CLASS_KEYPOINTS[class_name]:
+        x, y, confidence = array[schema.KEYPOINT_INDEX[name]]
+        if not confidence >= kpt_conf:  # a NaN confidence fails too
+            reasons[name] = REASON_LOW_CONFIDENCE
+            continue
+        if not (math.isfinite(x) and math.isfinite(y)):
+            reasons[name] = REASON_NOT_FINITE
+            continue
+        point, reason = _point(float(x), float(y), depth, intrinsics, window)
+        if point is None:
+            reasons[name] = reason
+        else:
+            points[name] = point
+
+    vector = angle = None
+    if "picking_point" in points and "bud_top" in points:
+        vector = points["bud_top"] - points["picking_point"]
+        angle = angle_between_deg(vector, up)
+    lengths: dict[str, float | None] = {}
+    for line in measured_lines(class_name):
+        length = None
+        if line.start in points and line.end in points:
+            length = segment_length(points[line.start], points[line.end])
+        lengths[line.name] = None if length is None else round(length, LENGTH_DECIMALS)
+
+    return {
+        "keypoints_mm": {name: _listed(points[name]) if name in points else None
+                         for name in schema.CLASS_KEYPOINTS[class_name]},
+        "picking_point_3d_mm": _listed(points["picking_point"]) if "picking_point" in points
+        else None,
+        "overall_vector_mm": None if vector is None else _listed(vector),
+        "overall_angle_3d_deg": None if angle is None else round(angle, ANGLE_DECIMALS) + 0.0,
+        "lengths_mm": lengths,
+        "reasons": reasons,
+    }

@@ -82,7 +82,7 @@ def postprocess_image(predictions: np.ndarray, conf_threshold: float = 0.25,
     if keep.size > max_candidates:
         keep = keep[np.argsort(-scores[keep], kind="stable")[:max_candidates]]
     chosen = keep[batched_nms(boxes[keep], scores[keep], classes[keep], iou_threshold)][:max_det]
-    keypoints = predictions[chosen, 5 + num_classes:].reshape(len(chosen), -1, 3)
+    keypoints = predictions[chosen, 5 + num_classes:].reshape(len(chosen), schema.NUM_KEYPOINTS, 3)
     owned = np.asarray(schema.CLASS_KEYPOINT_MASK, bool)[classes[chosen]]
     keypoints = np.where(owned[..., None], keypoints, 0.0)
     return RawShoots(boxes[chosen].astype(np.float64), scores[chosen].astype(np.float64),

@@ -28,7 +28,7 @@ Source = str | Path | np.ndarray
 class Frame:
     """One image to predict on.
 
-    name: file path, or ``array_<i>`` for arrays; path: the file it came from (``None`` for
+    name: file path, or ``array_<i>`` for the i-th array; path: the file it came from (``None`` for
     arrays); frame: index within a video, else ``None``; image: (H, W, 3) uint8 BGR, ``None``
     when ``error`` says why it could not be read.
     """
@@ -119,9 +119,12 @@ def read_video(path: Path) -> Iterator[Frame]:
 
 def iter_frames(sources: Iterable[Source]) -> Iterator[Frame]:
     """Frames of every source in order (see :func:`expand_sources`)."""
-    for n, item in enumerate(expand_sources(sources)):
+    arrays = 0
+    for item in expand_sources(sources):
         if isinstance(item, np.ndarray):
-            yield Frame(f"array_{n}", None, None, _check_array(item, f"array {n}"))
+            name = f"array_{arrays}"
+            arrays += 1
+            yield Frame(name, None, None, _check_array(item, name))
         elif is_video(item):
             yield from read_video(item)
         else:

@@ -1,0 +1,146 @@
+"""The predictor: letterbox and scale back exactly, every kind of source, batching, 3D, errors."""
+
+import json
+
+import cv2
+import jsonschema
+import numpy as np
+import pytest
+
+from yolopc import schema
+from yolopc.data.synth import synthesize
+from yolopc.inference.predictor import Predictor, find_depth, letterbox_image, read_camera
+from yolopc.inference.results import load_json_schema
+from yolopc.inference.writer import PredictionWriter
+
+VALIDATOR = jsonschema.Draft202012Validator(load_json_schema())
+
+
+class WhiteSquareBackend:
+    """Finds the white pixels of each letterboxed input and reports their bounding box as one
+    Bud2 with all keypoints at the box's corners and centre, so that the predictor's letterbox
+    and its mapping back can be checked against where the square really is."""
+
+    def __init__(self, imgsz: int = 128) -> None:
+        self.imgsz = imgsz
+        self.batches: list[int] = []
+
+    def __call__(self, images: np.ndarray) -> np.ndarray:
+        self.batches.append(len(images))
+        rows = []
+        for image in images:
+            ys, xs = np.nonzero(image.min(axis=0) > 0.9)
+            if len(xs) == 0:
+                rows.append([np.zeros(5 + 2 + 18, np.float32)])
+                continue
+            x1, y1, x2, y2 = xs.min(), ys.min(), xs.max() + 1, ys.max() + 1
+            cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
+            keypoints = [(cx, y1), (x2, cy), (x2, y2), (cx, cy), (x1, y2), (cx, y2)]
+            kpts = [v for x, y in keypoints for v in (x, y, 0.9)]
+            rows.append([np.array([x1, y1, x2, y2, 0.95, 0.05, 0.95, *kpts], np.float32)])
+        return np.stack([np.stack(r) for r in rows])
+
+
+def square_image(width: int, height: int, box: tuple[int, int, int, int]) -> np.ndarray:
+    image = np.full((height, width, 3), 40, np.uint8)
+    x1, y1, x2, y2 = box
+    image[y1:y2, x1:x2] = 255
+    return image
+
+
+@pytest.mark.parametrize("size,box", [((400, 200), (100, 40, 180, 160)),
+                                      ((150, 300), (20, 200, 90, 290)),
+                                      ((128, 128), (0, 0, 64, 32))])
+def test_boxes_and_keypoints_come_back_in_original_pixels(size, box):
+    predictor = Predictor(WhiteSquareBackend(128), conf=0.25)
+    result = predictor.predict_arrays([square_image(*size, box)])[0]
+    assert (result.width, result.height) == size and len(result) == 1
+    scale = max(size) / 128  # one letterboxed pixel in original pixels
+    np.testing.assert_allclose(result.boxes[0], box, atol=scale + 1e-6)
+    x1, y1, x2, y2 = box
+    np.testing.assert_allclose(result.keypoints[0, schema.KEYPOINT_INDEX["picking_point"], :2],
+                               [(x1 + x2) / 2, y2], atol=scale + 1e-6)
+
+
+def test_letterbox_matches_the_training_loader():
+    image = square_image(200, 100, (10, 10, 50, 50))
+    tensor, ratio, pad = letterbox_image(image, 128)
+    assert tensor.shape == (3, 128, 128) and tensor.dtype == np.float32
+    assert ratio == (0.64, 0.64) and pad == (0.0, 32.0)
+    assert tensor.max() == 1.0 and abs(tensor[:, 0, 0] - 114 / 255).max() < 1e-6  # grey pad
+
+
+def test_sources_folders_globs_arrays_and_batches(tmp_path):
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / f"img{i}.png"), square_image(96, 64, (10, 10, 30, 40)))
+    cv2.imwrite(str(tmp_path / "img0_depth.png"), np.zeros((64, 96), np.uint16))
+    (tmp_path / "notes.txt").write_text("not an image")
+    backend = WhiteSquareBackend(128)
+    predictor = Predictor(backend, batch=2)
+    results = predictor([tmp_path, str(tmp_path / "img1.*"), square_image(50, 50, (5, 5, 9, 9))])
+    assert [r.image.rsplit("/", 1)[-1] for r in results] == [
+        "img0.png", "img1.png", "img2.png", "img1.png", "array_0"]
+    assert backend.batches == [2, 2, 1]
+    assert all(len(r) == 1 for r in results)
+
+
+def test_video_frames_have_their_index_and_go_to_one_jsonl(tmp_path):
+    video = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 5, (96, 64))
+    for i in range(4):
+        writer.write(square_image(96, 64, (10 + 5 * i, 10, 40 + 5 * i, 50)))
+    writer.release()
+    predictor = Predictor(WhiteSquareBackend(128), batch=3)
+    out = tmp_path / "out"
+    with PredictionWriter(out, save_json=True, save_img=True) as sink:
+        for result in predictor.stream([video]):
+            sink.write(result)
+    lines = (out / "clip.jsonl").read_text().splitlines()
+    records = [json.loads(line) for line in lines]
+    assert [r["frame"] for r in records] == [0, 1, 2, 3]
+    for record in records:
+        VALIDATOR.validate(record)
+    lefts = [r["shoots"][0]["box"][0] for r in records]
+    assert lefts == sorted(lefts) and lefts[-1] - lefts[0] == pytest.approx(15, abs=2)
+    assert sorted(p.name for p in (out / "clip").iterdir()) == [f"{i:06d}.jpg" for i in range(4)]
+
+
+def test_unreadable_and_missing_sources_are_named(tmp_path):
+    (tmp_path / "broken.jpg").write_bytes(b"\xff\xd8 not really a jpeg")
+    predictor = Predictor(WhiteSquareBackend(128))
+    errors = []
+    assert list(predictor.stream([tmp_path], on_error=lambda f: errors.append(f.error))) == []
+    assert len(errors) == 1 and "broken.jpg" in errors[0]
+    with pytest.raises(ValueError, match="broken.jpg"):
+        predictor(tmp_path / "broken.jpg")
+    with pytest.raises(FileNotFoundError, match="nowhere.jpg"):
+        predictor(tmp_path / "nowhere.jpg")
+    with pytest.raises(ValueError, match="uint8"):
+        predictor(np.zeros((10, 10, 3), np.float32))
+
+
+def test_depth_maps_and_camera_give_3d_in_the_json(tmp_path):
+    synthesize(tmp_path, 1, seed=3, size=(160, 120))
+    image = tmp_path / "tea_00000.jpg"
+    assert find_depth(tmp_path, image) == tmp_path / "tea_00000_depth.png"
+    cv2.imwrite(str(image), square_image(160, 120, (60, 30, 100, 90)))
+    depth = np.full((120, 160), 400, np.uint16)
+    cv2.imwrite(str(tmp_path / "tea_00000_depth.png"), depth)
+    camera = read_camera(tmp_path / "camera.json")
+    result = Predictor(WhiteSquareBackend(128))(image, depth=tmp_path, camera=camera)[0]
+    record = result.to_dict()
+    VALIDATOR.validate(record)
+    (shoot,) = record["shoots"]
+    u, v = shoot["picking_point"]
+    expected = [(u - camera["cx"]) * 400 / camera["fx"], (v - camera["cy"]) * 400 / camera["fy"],
+                400]
+    np.testing.assert_allclose(shoot["picking_point_3d_mm"], expected, atol=0.01)
+    assert shoot["pose_3d"]["overall_angle_3d_deg"] == pytest.approx(0, abs=1)
+    with pytest.raises(ValueError, match="fx"):
+        (tmp_path / "bad.json").write_text(json.dumps({"fy": 1, "cx": 1, "cy": 1}))
+        read_camera(tmp_path / "bad.json")
+    small = tmp_path / "small"
+    small.mkdir()
+    cv2.imwrite(str(small / "tea_00000_depth.png"), np.ones((10, 10), np.uint16))
+    with pytest.raises(ValueError, match="10x10 but its image is 160x120"):
+        Predictor(WhiteSquareBackend(128))(image, depth=small, camera=camera)

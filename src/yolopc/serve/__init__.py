@@ -1,0 +1,1 @@
+"""The HTTP prediction service (``yolopc serve``): :func:`yolopc.serve.app.create_app`."""

@@ -1,0 +1,1 @@
+"""Export trained models to portable formats (ONNX)."""

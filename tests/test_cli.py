@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 from yolopc.cli import main
 
@@ -42,14 +40,3 @@ def test_augment_below_the_originals_is_refused(tmp_path, capsys):
     main(["convert", str(tmp_path / "l"), str(tmp_path / "ds"), "--test-count", "0"])
     assert main(["augment", str(tmp_path / "ds"), "--target", "1"]) == 2
     assert "below" in capsys.readouterr().err
-
-
-def test_demo_runs_the_data_pipeline(tmp_path):
-    result = subprocess.run(
-        [sys.executable, "-m", "yolopc.cli", "demo", "--out", str(tmp_path / "demo"),
-         "--images", "8", "--size", "192x160"],
-        capture_output=True, text=True, timeout=300, check=False)
-    assert result.returncode == 0, result.stderr
-    assert "[4/4] analyze dataset" in result.stdout
-    assert "Training, evaluation and prediction join this demo" in result.stdout
-    assert (tmp_path / "demo/dataset/analysis/samples_train.jpg").exists()

@@ -28,6 +28,7 @@ from yolopc.data.convert import ConvertOptions, convert_labelme, format_report
 from yolopc.data.synth import synthesize
 from yolopc.engine.fit import fit
 from yolopc.inference.predictor import Predictor, TorchBackend, read_camera
+from yolopc.inference.results import Results
 from yolopc.inference.writer import PredictionWriter
 from yolopc.metrics.breakdown import format_metrics
 
@@ -62,6 +63,18 @@ def train_config(options: DemoOptions, data: Path) -> TrainConfig:
         exist_ok=True, patience=0, optimizer="AdamW", lr0=0.003, lrf=0.1, weight_decay=5e-4,
         warmup_epochs=1.0, nbs=options.batch, ema=False, mosaic=0.0, scale=0.2, translate=0.1,
         kpt_l1_weight=1.0, time_limit=options.minutes)
+
+
+def describe(result: Results) -> str:
+    """One line about an image's predictions: counts per grade and the first few angles."""
+    records = result.shoot_records()
+    bud2 = sum(r["class_id"] for r in records)
+    angles = [f"{r['pose']['overall_angle_deg']:+.0f}" for r in records
+              if r["pose"]["overall_angle_deg"] is not None]
+    picks = sum(r["picking_point_3d_mm"] is not None for r in records)
+    shown = ", ".join(angles[:5]) + (", ..." if len(angles) > 5 else "")
+    return (f"{len(records)} shoots ({len(records) - bud2} Bud1, {bud2} Bud2), overall angles "
+            f"[{shown}] deg, {picks} picking points in 3D")
 
 
 def run_demo(options: DemoOptions) -> dict[str, Path]:
@@ -105,9 +118,7 @@ def run_demo(options: DemoOptions) -> dict[str, Path]:
         for result in predictor.stream(images, depth=holdout_dir,
                                        camera=read_camera(holdout_dir / "camera.json")):
             writer.write(result)
-            angles = [s["pose"]["overall_angle_deg"] for s in result.shoot_records()]
-            print(f"  {Path(result.image).name}: {len(result)} shoots, overall angles "
-                  f"{[a for a in angles if a is not None]}")
+            print(f"  {Path(result.image).name}: {describe(result)}")
     paths = {"annotated images": out / "predictions", "prediction JSON": out / "predictions",
              "training curves": run / "results.png", "weights": best, "metrics": metrics_path}
     print("\nwhere things are:")

@@ -3,9 +3,10 @@
 ``fit(config)`` trains for ``config.epochs`` epochs in ``runs/train/NAME``:
 
     weights/last.pt   after every epoch (atomic: temporary file, then os.replace)
-    weights/best.pt   whenever fitness (mean of box and pose AP50-95 on val) improves
+    weights/best.pt   whenever fitness (mean of box and pose AP50-95 on val) improves;
+                      without validation, the final weights, written when training ends
     results.csv       one row per epoch: losses, metrics, learning rate
-    results.png       the same, plotted
+    results.png       the same, plotted (every PLOT_EVERY_S seconds and at the end)
     config.yaml       the full configuration
 
 Each epoch reseeds every random generator from ``seed + epoch``, so a run resumed from
@@ -43,6 +44,9 @@ from yolopc.models.checkpoint import (
 )
 from yolopc.models.yolo_pose import YOLOPose, preset
 from yolopc.viz.plots import plot_results
+
+PLOT_EVERY_S = 30.0
+"""results.png is redrawn at most this often (a plot costs about a second on a small CPU)."""
 
 
 def seed_everything(seed: int) -> None:
@@ -151,6 +155,11 @@ def _write_results(path: Path, row: dict[str, Any]) -> None:
         writer.writerow(row)
 
 
+def inference_state(state: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint without its training state (optimiser, raw weights): what best.pt holds."""
+    return {k: v for k, v in state.items() if k != "train_state"}
+
+
 def fitness(metrics: dict[str, Any]) -> float:
     """Mean of box AP50-95 and pose AP50-95: what ``best.pt`` maximises."""
     return 0.5 * (float(metrics.get("box_AP50_95", 0.0)) + float(metrics.get("pose_AP50_95", 0.0)))
@@ -242,7 +251,8 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
     sigmas = train_set.info.eval_oks_sigmas
     stale = 0 if checkpoint is None else checkpoint["train_state"].get("stale_epochs", 0)
 
-    fit_started = time.time()
+    fit_started = last_plot = time.time()
+    state = None
     for epoch in range(start_epoch, config.epochs):
         started = time.time()
         seed_everything(config.seed + epoch)
@@ -267,7 +277,8 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
                 metrics = evaluate(eval_model, val_loader, device, conf=config.val_conf,
                                    iou=config.val_iou, max_det=config.max_det, sigmas=sigmas,
                                    progress=progress)
-            # Without validation every epoch counts as the best so far: best.pt is the latest.
+            # Without validation every epoch counts as the best so far: best.pt is the latest,
+            # written once at the end (see below) instead of after every epoch.
             score = fitness(metrics) if metrics else float(epoch)
             improved = score > best_fitness
             best_fitness = max(best_fitness, score)
@@ -279,16 +290,17 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
                              "ema_updates": ema.updates if ema is not None else 0,
                              "best_fitness": best_fitness, "stale_epochs": stale})
             save_checkpoint(weights_dir / "last.pt", state)
-            if improved:  # best.pt is for inference: no optimiser or raw training weights
-                save_checkpoint(weights_dir / "best.pt",
-                                {k: v for k, v in state.items() if k != "train_state"})
+            if improved and metrics:  # best.pt is for inference: no optimiser or raw weights
+                save_checkpoint(weights_dir / "best.pt", inference_state(state))
             row = {"epoch": epoch, **{f"train/{k}": round(v, 5) for k, v in losses.items()},
                    **{k: round(float(v), 5) for k, v in metrics.items()
                       if isinstance(v, (int, float))},
                    "lr": optimizer.param_groups[1]["lr"], "fitness": round(fitness(metrics), 5),
                    "seconds": round(time.time() - started, 1)}
             _write_results(run_dir / "results.csv", row)
-            plot_results(run_dir / "results.csv", run_dir / "results.png")
+            if time.time() - last_plot > PLOT_EVERY_S:
+                plot_results(run_dir / "results.csv", run_dir / "results.png")
+                last_plot = time.time()
             log(_epoch_line(row))
             if config.patience and stale >= config.patience:
                 log(f"no improvement for {stale} epochs (patience {config.patience}); stopping")
@@ -303,6 +315,10 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
         stop = stop or epoch + 1 >= config.epochs
         if dist.broadcast_flag(stop):
             break
+    if is_main and state is not None:
+        plot_results(run_dir / "results.csv", run_dir / "results.png")
+        if not state["metrics"]:
+            save_checkpoint(weights_dir / "best.pt", inference_state(state))
     dist.cleanup()
     return run_dir
 

@@ -35,8 +35,9 @@ class TrainConfig:
     resume: bool | str = False
     patience: int = 50
     time_limit: float = 0.0
-    """Minutes of training (0: no limit). After the first epoch the epoch count is lowered to
-    what fits, so the learning-rate schedule still runs to its end."""
+    """Minutes of training (0: no limit). After every epoch the epoch count is set to what fits
+    in the time left at the mean epoch time so far (never above ``epochs``), so the
+    learning-rate schedule still runs to its end."""
     # optimisation
     optimizer: str = "SGD"
     lr0: float = 0.01

@@ -56,6 +56,16 @@ def test_a_run_writes_weights_results_and_config(dataset, tmp_path):
     assert again == tmp_path / "run2"
 
 
+def test_time_limit_shortens_the_run_and_still_writes_best(dataset, tmp_path):
+    run = fit(_config(dataset, tmp_path, "timed", epochs=50, time_limit=0.0001, val=False),
+              progress=False)
+    rows = (run / "results.csv").read_text().strip().splitlines()
+    assert len(rows) == 2  # header + the one epoch that the limit allows
+    assert load_checkpoint(run / "weights" / "last.pt")["train_args"]["epochs"] == 1
+    best = load_checkpoint(run / "weights" / "best.pt")
+    assert "train_state" not in best and best["epoch"] == 0
+
+
 def _weights(path: Path) -> dict[str, torch.Tensor]:
     return load_checkpoint(path)["train_state"]["model"]
 

@@ -252,6 +252,7 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
     stale = 0 if checkpoint is None else checkpoint["train_state"].get("stale_epochs", 0)
 
     fit_started = last_plot = time.time()
+    requested_epochs = config.epochs
     state = None
     for epoch in range(start_epoch, config.epochs):
         started = time.time()
@@ -266,6 +267,15 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
             clip_grad=config.clip_grad, first_iteration=epoch * len(loader),
             adjust_lr=lambda i, e=epoch: set_learning_rate(optimizer, config, e, i, warmup),
             progress=progress and is_main, log=log)
+        if config.time_limit:  # re-estimated each epoch (saved with the checkpoint)
+            per_epoch = (time.time() - fit_started) / (epoch + 1 - start_epoch)
+            fits = start_epoch + max(epoch + 1 - start_epoch,
+                                     int(config.time_limit * 60 / per_epoch))
+            fits = dist.broadcast_int(min(requested_epochs, fits))
+            if fits != config.epochs:
+                config.epochs = fits
+                log(f"time limit {config.time_limit:g} min: training {config.epochs} epochs "
+                    f"({per_epoch:.0f} s each)")
         stop = False
         if is_main:
             eval_model = ema.model if ema is not None else unwrap(model)
@@ -305,13 +315,6 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
             if config.patience and stale >= config.patience:
                 log(f"no improvement for {stale} epochs (patience {config.patience}); stopping")
                 stop = True
-        if config.time_limit and epoch == start_epoch:
-            per_epoch = time.time() - fit_started
-            fits = dist.broadcast_int(start_epoch + max(1, int(config.time_limit * 60 / per_epoch)))
-            if fits < config.epochs:
-                config.epochs = fits
-                log(f"time limit {config.time_limit:g} min: training {config.epochs} epochs "
-                    f"({per_epoch:.0f} s each)")
         stop = stop or epoch + 1 >= config.epochs
         if dist.broadcast_flag(stop):
             break

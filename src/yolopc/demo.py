@@ -46,7 +46,7 @@ class DemoOptions:
     images: int = 60
     size: tuple[int, int] = (384, 288)
     imgsz: int = 256
-    batch: int = 8
+    batch: int = 4
     holdout: int = 4
     difficulty: str = "easy"
     seed: int = 0
@@ -55,14 +55,16 @@ class DemoOptions:
 
 
 def train_config(options: DemoOptions, data: Path) -> TrainConfig:
-    """Settings that learn within minutes on a CPU: AdamW, no mosaic (the offline
-    augmentation already doubled the train split), the L1 keypoint term on."""
+    """Settings that learn within minutes on a CPU: AdamW at a steady rate with no warm-up
+    (the SGD warm-up's high bias rate would throw AdamW off), small batches for more steps,
+    no mosaic (the offline augmentation already doubled the train split), the L1 keypoint
+    term on."""
     return TrainConfig(
         data=str(data), model="yolo-pc-n", epochs=300, imgsz=options.imgsz, batch=options.batch,
         workers=options.workers, seed=options.seed, project=str(options.out), name="train",
-        exist_ok=True, patience=0, optimizer="AdamW", lr0=0.003, lrf=0.1, weight_decay=5e-4,
-        warmup_epochs=1.0, nbs=options.batch, ema=False, mosaic=0.0, scale=0.2, translate=0.1,
-        kpt_l1_weight=1.0, time_limit=options.minutes)
+        exist_ok=True, patience=0, optimizer="AdamW", lr0=0.003, lrf=0.3, weight_decay=5e-4,
+        warmup_epochs=0.0, nbs=options.batch, ema=False, precise_bn=8, mosaic=0.0, scale=0.2,
+        translate=0.1, kpt_l1_weight=1.0, time_limit=options.minutes)
 
 
 def describe(result: Results) -> str:
@@ -114,11 +116,17 @@ def run_demo(options: DemoOptions) -> dict[str, Path]:
                size=options.size, difficulty=options.difficulty, progress=False)
     predictor = Predictor(TorchBackend(model.model, model.imgsz), conf=0.25)
     images = sorted(p for p in holdout_dir.glob("*.jpg"))
+    found = 0
     with PredictionWriter(out / "predictions", save_json=True, save_img=True) as writer:
         for result in predictor.stream(images, depth=holdout_dir,
                                        camera=read_camera(holdout_dir / "camera.json")):
             writer.write(result)
+            found += len(result)
             print(f"  {Path(result.image).name}: {describe(result)}")
+    if found == 0:
+        print(f"  no shoot reached confidence {predictor.conf}: {options.minutes:g} minutes on a "
+              "CPU only start the training (watch box_AP50 rise in results.png); give it "
+              "longer, e.g. `yolopc demo --minutes 30`")
     paths = {"annotated images": out / "predictions", "prediction JSON": out / "predictions",
              "training curves": run / "results.png", "weights": best, "metrics": metrics_path}
     print("\nwhere things are:")

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from pose_builders import keypoints
 
 from yolopc import schema
 from yolopc.data.synth import camera_intrinsics, generate_scene
@@ -21,14 +22,6 @@ SQUARE = {"fx": 500.0, "fy": 500.0, "cx": 160.0, "cy": 120.0, "width": WIDTH, "h
 def flat(depth: float = 1000.0, dtype: type = np.uint16) -> np.ndarray:
     return np.full((HEIGHT, WIDTH), depth, dtype)
 
-
-def keypoints(conf: dict[str, float] | None = None, **points: tuple[float, float]) -> np.ndarray:
-    """(6, 3): the named points at confidence 1 (or ``conf[name]``), other slots NaN, conf 0."""
-    array = np.full((schema.NUM_KEYPOINTS, 3), np.nan)
-    array[:, 2] = 0.0
-    for name, (x, y) in points.items():
-        array[schema.KEYPOINT_INDEX[name]] = (x, y, (conf or {}).get(name, 1.0))
-    return array
 
 
 def test_constant_depth_gives_exact_pinhole_point() -> None:

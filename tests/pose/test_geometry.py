@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from pose_builders import keypoints
 
 from yolopc import schema
 from yolopc.pose.geometry import (
@@ -21,14 +22,6 @@ BUD1, BUD2 = schema.CLASS_IDS["Bud1"], schema.CLASS_IDS["Bud2"]
 BUD1_LINES = {"bud_line", "leaf1_line", "stem_to_picking_point", "overall_pose_line"}
 BUD2_LINES = BUD1_LINES | {"leaf2_line", "stem_between_leaves"}
 
-
-def keypoints(conf: dict[str, float] | None = None, **points: tuple[float, float]) -> np.ndarray:
-    """(6, 3): the named points at confidence 1 (or ``conf[name]``), other slots NaN, conf 0."""
-    array = np.full((schema.NUM_KEYPOINTS, 3), np.nan)
-    array[:, 2] = 0.0
-    for name, (x, y) in points.items():
-        array[schema.KEYPOINT_INDEX[name]] = (x, y, (conf or {}).get(name, 1.0))
-    return array
 
 
 def overall(bud_top: tuple[float, float], picking_point: tuple[float, float] = (100.0, 200.0)):

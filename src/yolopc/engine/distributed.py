@@ -57,11 +57,7 @@ def barrier() -> None:
 
 def broadcast_flag(flag: bool) -> bool:
     """Rank 0's ``flag`` on every rank (e.g. "stop training")."""
-    if not torch_dist.is_initialized():
-        return flag
-    value = torch.tensor([int(flag)])
-    torch_dist.broadcast(value, src=0)
-    return bool(value.item())
+    return bool(broadcast_int(int(flag)))
 
 
 def broadcast_int(value: int) -> int:

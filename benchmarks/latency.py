@@ -98,8 +98,13 @@ def peers(work: Path, imgsz: int, conf: float, names: tuple[str, ...]) -> dict[s
         folder = work / f"{name}-{imgsz}"
         folder.mkdir(exist_ok=True)
         model = YOLO(str(peer_yaml(name, folder)), task="pose")
-        exported = model.export(format="onnx", imgsz=imgsz, simplify=False, opset=17,
-                                device="cpu", verbose=False)
+        here = Path.cwd()
+        os.chdir(folder)  # a model built from YAML is exported into the working folder
+        try:
+            exported = str(Path(model.export(format="onnx", imgsz=imgsz, simplify=False,
+                                             opset=17, device="cpu", verbose=False)).resolve())
+        finally:
+            os.chdir(here)
         runner = YOLO(exported, task="pose")
         calls[f"{name} onnxruntime"] = lambda r=runner: r.predict(
             str(work / "image.jpg"), imgsz=imgsz, conf=conf, device="cpu", verbose=False)

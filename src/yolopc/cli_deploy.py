@@ -84,9 +84,9 @@ def run_predict(args: argparse.Namespace) -> int:
             frames, shoots = frames + 1, shoots + len(result)
             bar.update(1)
             if not args.quiet and len(items) <= 20 and result.frame is None:
-                grades = [str(g) for g in result.classes.tolist()]
+                bud2 = int((result.classes == 1).sum())
                 bar.write(f"{result.image}: {len(result)} shoots "
-                          f"({grades.count('0')} Bud1, {grades.count('1')} Bud2)")
+                          f"({len(result) - bud2} Bud1, {bud2} Bud2)")
         bar.close()
     print(f"{frames} images, {shoots} shoots")
     if folder is not None:

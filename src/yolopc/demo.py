@@ -125,8 +125,8 @@ def run_demo(options: DemoOptions) -> dict[str, Path]:
             print(f"  {Path(result.image).name}: {describe(result)}")
     if found == 0:
         print(f"  no shoot reached confidence {predictor.conf}: {options.minutes:g} minutes on a "
-              "CPU only start the training (watch box_AP50 rise in results.png); give it "
-              "longer, e.g. `yolopc demo --minutes 30`")
+              "CPU only start the training of yolo-pc-n (watch box_AP50 in results.png); a "
+              "longer --minutes, or training on a GPU, gives a useful model")
     paths = {"annotated images": out / "predictions", "prediction JSON": out / "predictions",
              "training curves": run / "results.png", "weights": best, "metrics": metrics_path}
     print("\nwhere things are:")

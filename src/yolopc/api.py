@@ -29,6 +29,7 @@ class YOLOPC:
         self.imgsz = imgsz
         self.checkpoint = checkpoint or {}
         self.path = path
+        self._backend, self._backend_key = None, None  # predict's fused network, made once
 
     @classmethod
     def from_preset(cls, name: str, **overrides: Any) -> YOLOPC:
@@ -73,6 +74,7 @@ class YOLOPC:
         loaded = YOLOPC.load(best if best.exists() else run / "weights" / "last.pt")
         self.model, self.imgsz, self.checkpoint = loaded.model, loaded.imgsz, loaded.checkpoint
         self.path = loaded.path
+        self._backend, self._backend_key = None, None
         return run
 
     def val(self, data: str | Path, split: str = "val", imgsz: int | None = None,
@@ -102,7 +104,9 @@ class YOLOPC:
         with ``stream=True``).
 
         source: an image or video file, a folder, a glob, an (H, W, 3) uint8 BGR array, or a
-        list of these. depth: a folder of depth maps (``NAME_depth.png``, mm), or an (H, W)
+        list of these. The first call makes a fused copy of the network that later calls
+        reuse (rebuilt when ``self.model`` is another network, e.g. after :meth:`train`).
+        depth: a folder of depth maps (``NAME_depth.png``, mm), or an (H, W)
         array for a single array source; camera: intrinsics (dict with fx, fy, cx, cy, or a
         camera.json path). Both are needed for 3D.
         """
@@ -115,8 +119,10 @@ class YOLOPC:
             raise ValueError(f"imgsz {imgsz}: must be a multiple of 64 (the largest stride)")
         if camera is not None and not isinstance(camera, dict):
             camera = read_camera(camera)
-        predictor = Predictor(TorchBackend(self.model, imgsz, device), conf, iou, kpt_conf,
-                              max_det, batch)
+        key = (id(self.model), imgsz, device)
+        if self._backend_key != key:  # the fused copy is made once, not on every call
+            self._backend, self._backend_key = TorchBackend(self.model, imgsz, device), key
+        predictor = Predictor(self._backend, conf, iou, kpt_conf, max_det, batch)
         if isinstance(depth, np.ndarray):
             if not isinstance(source, np.ndarray):
                 raise ValueError("a depth array goes with a single image array; for files "

@@ -241,10 +241,9 @@ def run_val(args: argparse.Namespace) -> int:
         model = YOLOPC.load(args.weights)
         metrics = model.val(args.data, args.split, args.imgsz, args.batch, args.device,
                             args.workers, args.conf, args.iou, progress=not args.json)
-    from yolopc.config import TrainConfig
-    from yolopc.engine.fit import run_folder
+    from yolopc.config import numbered_folder
 
-    folder = run_folder(TrainConfig(project=args.project, name=args.name))
+    folder = numbered_folder(args.project, args.name)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "metrics.json").write_text(json.dumps(metrics, indent=1))
     if args.json:

@@ -39,19 +39,10 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_predict)
 
 
-def output_folder(project: str | Path, name: str) -> Path:
-    """``project/name``, or ``name2``, ``name3``... when it exists."""
-    base = Path(project) / name
-    n = 2
-    folder = base
-    while folder.exists():
-        folder, n = base.parent / f"{base.name}{n}", n + 1
-    return folder
-
-
 def run_predict(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from yolopc.config import numbered_folder
     from yolopc.inference.predictor import Predictor, load_backend, read_camera
     from yolopc.inference.sources import count_frames, expand_sources
     from yolopc.inference.writer import PredictionWriter
@@ -61,7 +52,7 @@ def run_predict(args: argparse.Namespace) -> int:
     camera = read_camera(args.camera) if args.camera else None
     backend = load_backend(args.weights, args.backend or "auto", args.device, args.threads)
     if args.imgsz and args.imgsz != backend.imgsz:
-        if not hasattr(backend, "network") and not getattr(backend, "dynamic", False):
+        if not backend.dynamic:
             raise ValueError(f"{args.weights}: a static ONNX model runs at {backend.imgsz} px "
                              "only; export it with --dynamic or drop --imgsz")
         if args.imgsz % 64:
@@ -71,7 +62,7 @@ def run_predict(args: argparse.Namespace) -> int:
                           keep_images=args.save_img)
     items = expand_sources(args.sources)
     saving = args.save_json or args.save_img
-    folder = output_folder(args.project, args.name) if saving else None
+    folder = numbered_folder(args.project, args.name) if saving else None
     failed: list[str] = []
     shoots = frames = 0
     with PredictionWriter(folder or Path(args.project), args.save_json, args.save_img,

@@ -153,3 +153,15 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
             raise ValueError(f"override {item!r}: expected key=value")
         pairs[key.strip()] = yaml.safe_load(value) if value.strip() else None
     return pairs
+
+
+def numbered_folder(project: str | Path, name: str, exist_ok: bool = False) -> Path:
+    """``project/name``, or ``project/name2``, ``name3``... when it exists (unless exist_ok):
+    the run folders of ``train``, ``val`` and ``predict``."""
+    base = Path(project) / name
+    if exist_ok or not base.exists():
+        return base
+    n = 2
+    while (base.parent / f"{base.name}{n}").exists():
+        n += 1
+    return base.parent / f"{base.name}{n}"

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from yolopc.config import TrainConfig
+from yolopc.config import TrainConfig, numbered_folder
 from yolopc.data.dataset import TeaShootDataset, build_dataloader
 from yolopc.data.transforms import AugmentConfig
 from yolopc.engine import distributed as dist
@@ -71,13 +71,7 @@ def select_device(device: str) -> torch.device:
 
 def run_folder(config: TrainConfig) -> Path:
     """``project/name``, or ``project/name2``, ``name3``... when it exists (unless exist_ok)."""
-    base = Path(config.project) / config.name
-    if config.exist_ok or not base.exists():
-        return base
-    n = 2
-    while (base.parent / f"{base.name}{n}").exists():
-        n += 1
-    return base.parent / f"{base.name}{n}"
+    return numbered_folder(config.project, config.name, config.exist_ok)
 
 
 def parameter_groups(model: nn.Module, weight_decay: float) -> list[dict[str, Any]]:

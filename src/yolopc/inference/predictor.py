@@ -31,15 +31,19 @@ from yolopc.inference.sources import Frame, Source, iter_frames
 
 
 class Backend(Protocol):
-    """A network that maps images (B, 3, S, S) float32 RGB 0-1 to decoded predictions."""
+    """A network that maps images (B, 3, S, S) float32 RGB 0-1 to decoded predictions.
+    ``dynamic``: whether it runs at sizes other than ``imgsz``."""
 
     imgsz: int
+    dynamic: bool
 
     def __call__(self, images: np.ndarray) -> np.ndarray: ...
 
 
 class TorchBackend:
     """A yolopc network in eval mode, fused (implicit layers and BatchNorm folded)."""
+
+    dynamic = True  # any multiple of 64 works
 
     def __init__(self, model: Any, imgsz: int, device: str = "cpu", fuse: bool = True) -> None:
         import copy
@@ -162,10 +166,10 @@ class Predictor:
         """Predict on (H, W, 3) uint8 BGR images in one forward pass."""
         if not images:
             return []
-        inputs, maps = zip(*(self._prepare(image) for image in images))
+        inputs, ratios, pads = zip(*(letterbox_image(image, self.imgsz) for image in images))
         outputs = self.backend(np.stack(inputs))
         results = []
-        for i, (image, (ratio, pad)) in enumerate(zip(images, maps)):
+        for i, (image, ratio, pad) in enumerate(zip(images, ratios, pads)):
             height, width = image.shape[:2]
             shoots = postprocess_image(outputs[i], self.conf, self.iou, self.max_det)
             results.append(Results(
@@ -176,10 +180,6 @@ class Predictor:
                 camera=dict(camera) if camera is not None else None,
                 original=image if self.keep_images else None))
         return results
-
-    def _prepare(self, image: np.ndarray) -> tuple[np.ndarray, tuple]:
-        tensor, ratio, pad = letterbox_image(image, self.imgsz)
-        return tensor, (ratio, pad)
 
     def stream(self, sources: Iterable[Source], depth: str | Path | None = None,
                camera: Mapping[str, float] | None = None,

@@ -31,6 +31,12 @@ def _present(class_id: int, keypoints: np.ndarray) -> np.ndarray:
     return owned & (keypoints[:, 2] != schema.ABSENT)
 
 
+def default_line_width(image: np.ndarray) -> int:
+    """Pixels of line width that read well at any size: 0.3% of the mean side, at least 2."""
+    height, width = image.shape[:2]
+    return max(2, round((height + width) / 2 * 0.003))
+
+
 def draw_shoots(
     image_bgr: np.ndarray,
     shoots: Shoots,
@@ -46,8 +52,7 @@ def draw_shoots(
     never drawn. Keypoints go on top of lines, lines on top of boxes.
     """
     canvas = image_bgr.copy()
-    height, width = canvas.shape[:2]
-    thickness = line_width or max(2, round((height + width) / 2 * 0.003))
+    thickness = line_width or default_line_width(canvas)
     radius = thickness + 2
 
     for index, (class_id, box) in enumerate(zip(shoots.classes, shoots.boxes)):
@@ -94,8 +99,7 @@ def draw_predictions(image_bgr: np.ndarray, results: Results,
     shoots = Shoots(classes=results.classes, boxes=results.boxes, keypoints=keypoints,
                     occlusion=np.full(len(results), np.nan))
     canvas = draw_shoots(image_bgr, shoots, scores=list(results.scores), line_width=line_width)
-    height, width = canvas.shape[:2]
-    thickness = line_width or max(2, round((height + width) / 2 * 0.003))
+    thickness = line_width or default_line_width(canvas)
     for class_id, box, pose in zip(results.classes, results.boxes, results.poses()):
         angle = pose["overall_angle_deg"]
         if angle is None:

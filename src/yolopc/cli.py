@@ -99,6 +99,10 @@ def run_convert(args: argparse.Namespace) -> int:
         overwrite=args.overwrite)
     report = convert_labelme(args.src, args.dst, options)
     print(format_report(report))
+    if report.empty_reason:
+        print(f"error: {args.src}: no shoot was kept, nothing written. {report.empty_reason}",
+              file=sys.stderr)
+        return 1
     return 2 if args.strict and report.problems else 0
 
 

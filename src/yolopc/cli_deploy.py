@@ -40,12 +40,11 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
 
 
 def run_predict(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from yolopc.config import numbered_folder
     from yolopc.inference.predictor import Predictor, load_backend, read_camera
     from yolopc.inference.sources import count_frames, expand_sources
     from yolopc.inference.writer import PredictionWriter
+    from yolopc.progress import progress_bar
 
     if (args.depth is None) != (args.camera is None):
         raise ValueError("--depth and --camera go together")
@@ -67,8 +66,8 @@ def run_predict(args: argparse.Namespace) -> int:
     shoots = frames = 0
     with PredictionWriter(folder or Path(args.project), args.save_json, args.save_img,
                           args.save_labelme) as writer:
-        bar = tqdm(total=count_frames(items), desc="predicting", unit="img",
-                   disable=args.quiet, dynamic_ncols=True)
+        bar = progress_bar(total=count_frames(items), enabled=not args.quiet,
+                           desc="predicting", unit="img", dynamic_ncols=True)
         for result in predictor.stream(items, depth=args.depth, camera=camera,
                                        on_error=lambda frame: failed.append(frame.error)):
             writer.write(result)

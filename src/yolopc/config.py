@@ -38,7 +38,7 @@ class TrainConfig:
     """Minutes of training (0: no limit). After every epoch the epoch count is set to what fits
     in the time left at the mean epoch time so far (never above ``epochs``), so the
     learning-rate schedule still runs to its end."""
-    # optimisation
+    # optimisation (yolopc.engine.optim): optimizer is auto, SGD or AdamW
     optimizer: str = "SGD"
     lr0: float = 0.01
     lrf: float = 0.01

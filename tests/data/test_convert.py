@@ -239,9 +239,31 @@ def test_points_without_boxes_are_reported_not_guessed(labelme_dir, tmp_path):
     shapes = [point("Bud_top", 50, 15), point("First leaf_top", 80, 40),
               point("First leaf_bottom", 50, 60), point("Picking point", 50, 140)]
     write_labelme(labelme_dir, "crop", shapes)
-    report, manifest = convert(labelme_dir, tmp_path / "ds", test_count=0, val_ratio=0)
+    report, _ = convert(labelme_dir, tmp_path / "ds", test_count=0, val_ratio=0)
     assert kinds(report.problems) == ["no_usable_shoot"] + ["points_without_box"] * 4
-    assert manifest["images"] == []
+    assert not report.written and not (tmp_path / "ds").exists()
+    assert "--box-from keypoints" in report.empty_reason
+
+
+def test_cli_exits_non_zero_and_says_why_when_no_shoot_is_kept(labelme_dir, tmp_path, capsys):
+    write_labelme(labelme_dir, "crop", [point("Bud_top", 50, 15), point("Picking point", 50, 90)])
+    assert main(["convert", str(labelme_dir), str(tmp_path / "ds")]) == 1
+    captured = capsys.readouterr()
+    assert "no shoot was kept" in captured.err and "--box-from keypoints" in captured.err
+    assert "nothing written" in captured.out and not (tmp_path / "ds").exists()
+
+
+def test_unknown_labels_alone_suggest_a_label_map(labelme_dir, tmp_path, capsys):
+    write_labelme(labelme_dir, "a", [rectangle("bud-one", 10, 10, 60, 90)])
+    assert main(["convert", str(labelme_dir), str(tmp_path / "ds")]) == 1
+    err = capsys.readouterr().err
+    assert "'bud-one'" in err and "--map FROM=TO" in err
+
+
+def test_an_empty_folder_is_an_error_that_names_it(labelme_dir, tmp_path, capsys):
+    labelme_dir.mkdir()
+    assert main(["convert", str(labelme_dir), str(tmp_path / "ds")]) == 1
+    assert f"{labelme_dir} holds no Labelme JSON file" in capsys.readouterr().err
 
 
 def test_box_from_keypoints_makes_the_box_with_margin(labelme_dir, tmp_path):

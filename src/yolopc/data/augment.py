@@ -22,7 +22,6 @@ from typing import Any
 import albumentations as A
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from yolopc import schema
 from yolopc.data.formats import (
@@ -36,6 +35,7 @@ from yolopc.data.formats import (
 )
 from yolopc.data.imageio import decode_image, mean_grey, read_image, write_image
 from yolopc.data.transforms import horizontal_flip, warp_image
+from yolopc.progress import progress_bar
 
 METHODS: tuple[str, ...] = (
     "gaussian_blur",
@@ -317,7 +317,8 @@ def augment_dataset(
     next_image_id = max((image["id"] for image in coco["images"]), default=0) + 1
     next_ann_id = max((ann["id"] for ann in coco["annotations"]), default=0) + 1
     problems: list[dict[str, Any]] = []
-    for j, (method, k) in enumerate(tqdm(jobs, desc="augment", unit="image", disable=not progress)):
+    bar = progress_bar(jobs, enabled=progress, desc="augment", unit="image")
+    for j, (method, k) in enumerate(bar):
         original = originals[order[j % len(originals)]]
         rng = np.random.default_rng((seed, METHODS.index(method), k))
         result = augment_image(

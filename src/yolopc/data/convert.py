@@ -15,14 +15,23 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path, PureWindowsPath
 from typing import Any
 
-from tqdm import tqdm
-
 from yolopc import __version__, schema
 from yolopc.data import formats
 from yolopc.data.imageio import mean_grey
-from yolopc.data.labelme import GroupingOptions, LabelmeFile, Problem, read_labelme
+from yolopc.data.labelme import (
+    MISSING_IMAGE,
+    NOT_LABELME,
+    POINTS_WITHOUT_BOX,
+    UNKNOWN_LABEL,
+    UNREADABLE_JSON,
+    GroupingOptions,
+    LabelmeFile,
+    Problem,
+    read_labelme,
+)
 from yolopc.data.labels import LabelResolver
 from yolopc.data.split import group_items, pattern_key, split_groups
+from yolopc.progress import progress_bar
 
 CAMERA_FILE = "camera.json"
 NO_USABLE_SHOOT = "no_usable_shoot"
@@ -56,6 +65,8 @@ class ConvertReport:
     problems: list[Problem]
     written: bool
     destination: Path
+    empty_reason: str | None = None
+    """Why no shoot was kept (and nothing written), with the option that would help."""
 
     @property
     def skipped_shapes(self) -> int:
@@ -120,6 +131,27 @@ def _summary_table(problems: list[Problem]) -> list[dict[str, Any]]:
     ]
 
 
+def why_empty(files: int, problems: list[Problem], src: Path) -> str:
+    """Why a conversion kept no shoot, from the problems it met, and what would help."""
+    if files == 0:
+        return f"{src} holds no Labelme JSON file."
+    kinds = Counter(p.kind for p in problems if p.action == "skipped")
+    if kinds[POINTS_WITHOUT_BOX]:
+        return ("The files have keypoints but no Bud1/Bud2 rectangles: add --box-from "
+                "keypoints to make each shoot's box from its points.")
+    if kinds[UNKNOWN_LABEL]:
+        labels = sorted({p.problem for p in problems if p.kind == UNKNOWN_LABEL})[:3]
+        return ("Labels were not recognised (" + "; ".join(labels) + "): name them as the "
+                "paper does or map them with --map FROM=TO.")
+    if kinds[MISSING_IMAGE] or kinds[UNREADABLE_JSON] or kinds[NOT_LABELME]:
+        return ("No file could be used with its image (missing images, unreadable or "
+                "non-Labelme JSON): see the problems above.")
+    if not kinds:
+        return "The files hold no Bud1 or Bud2 rectangle."
+    common = ", ".join(f"{kind} ({count})" for kind, count in kinds.most_common(3))
+    return f"Every shoot was skipped, most often for: {common}; see the problems above."
+
+
 def format_report(report: ConvertReport, details: int = 20) -> str:
     """The terminal summary: counts per split and class, then the problem table."""
     lines = [
@@ -143,6 +175,8 @@ def format_report(report: ConvertReport, details: int = 20) -> str:
             lines.append(f"  ... {len(report.problems) - details} more")
     if report.written:
         lines.append(f"dataset written to {report.destination} (full report in manifest.json)")
+    elif report.empty_reason:
+        lines.append(f"nothing written: no shoot was kept. {report.empty_reason}")
     else:
         lines.append("nothing written (--strict and problems found)")
     return "\n".join(lines)
@@ -180,7 +214,7 @@ def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
     parsed_files: list[LabelmeFile] = []
     problems: list[Problem] = []
     source_records: dict[str, dict[str, Any]] = {}
-    for path in tqdm(files, desc="reading Labelme files", unit="file", disable=not progress):
+    for path in progress_bar(files, enabled=progress, desc="reading Labelme files", unit="file"):
         parsed, image = read_labelme(path, src, resolver, grouping)
         problems.extend(parsed.problems)
         record = {"json": parsed.name, "json_sha256": _sha256(path.read_bytes()),
@@ -217,12 +251,15 @@ def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
                            problems, written=False, destination=dst)
     if options.strict and problems:
         return report
+    if not sum(report.shoots.values()):
+        report.empty_reason = why_empty(len(files), problems, src)
+        return report
 
     _prepare_destination(dst, options.overwrite)
     coco: dict[str, tuple[list, list]] = {split: ([], []) for split in formats.SPLITS}
     written_images = []
     order = sorted(range(len(parsed_files)), key=lambda i: _output_stem(parsed_files[i]))
-    for i in tqdm(order, desc="writing dataset", unit="image", disable=not progress):
+    for i in progress_bar(order, enabled=progress, desc="writing dataset", unit="image"):
         parsed, split = parsed_files[i], splits[i]
         stem = _output_stem(parsed)
         image_rel = f"images/{split}/{stem}{parsed.image_suffix}"

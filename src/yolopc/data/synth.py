@@ -32,7 +32,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from yolopc import schema
 from yolopc.data.imageio import decode_image, encode_image, mean_grey, write_image
@@ -48,6 +47,7 @@ from yolopc.data.synth_shapes import (
     scaled_colour,
     shoot_colours,
 )
+from yolopc.progress import progress_bar
 
 LABELME_VERSION = "5.4.1"
 JPEG_QUALITY = 95
@@ -232,7 +232,7 @@ def synthesize(out: Path, images: int, seed: int = 0, size: tuple[int, int] = (6
         "occlusion": {name: 0 for name, _, _ in schema.OCCLUSION_LEVELS},
         "folder": str(out),
     }
-    for index in tqdm(range(images), desc="synth", unit="image", disable=not progress):
+    for index in progress_bar(range(images), enabled=progress, desc="synth", unit="image"):
         scene = generate_scene(index, seed, size, difficulty)
         name = f"tea_{index:05d}"
         write_image(out / f"{name}.jpg", scene.image, JPEG_QUALITY)

@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from yolopc import schema
 from yolopc.data.formats import Shoots
@@ -25,6 +24,7 @@ from yolopc.metrics.breakdown import Evaluator
 from yolopc.metrics.coco_files import load_coco_ground_truth
 from yolopc.metrics.detection import Predictions
 from yolopc.models.codec import PoseCodec
+from yolopc.progress import progress_bar
 
 
 def _predictions(detections: Detections) -> Predictions:
@@ -65,7 +65,7 @@ def predict_batches(model: nn.Module, loader: torch.utils.data.DataLoader,
     """Yield ``(batch, detections in original pixels per image)`` for every batch."""
     model.eval()
     codec = PoseCodec(model.strides.tolist(), model.anchors)
-    for batch in tqdm(loader, desc="evaluating", unit="batch", disable=not progress,
+    for batch in progress_bar(loader, desc="evaluating", unit="batch", enabled=progress,
                       dynamic_ncols=True):
         images = batch["images"].to(device)
         with autocast_for(device, bf16, amp=True):

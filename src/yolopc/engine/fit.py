@@ -32,6 +32,7 @@ from yolopc.data.transforms import AugmentConfig
 from yolopc.engine import distributed as dist
 from yolopc.engine.ema import ModelEMA, unwrap
 from yolopc.engine.evaluate import evaluate
+from yolopc.engine.optim import Schedule, build_optimizer, resolve_optimizer, warmup_iterations
 from yolopc.engine.precise_bn import recompute_bn_statistics
 from yolopc.engine.train import train_one_epoch
 from yolopc.losses.anchors import check_anchors
@@ -74,59 +75,6 @@ def run_folder(config: TrainConfig) -> Path:
     return numbered_folder(config.project, config.name, config.exist_ok)
 
 
-def parameter_groups(model: nn.Module, weight_decay: float) -> list[dict[str, Any]]:
-    """Weight decay on conv/linear weights only; none on norm weights, biases, implicit layers."""
-    decay, no_decay = [], []
-    for module in model.modules():
-        for name, param in module.named_parameters(recurse=False):
-            if not param.requires_grad:
-                continue
-            is_weight = name == "weight" and isinstance(module, (nn.Conv1d, nn.Conv2d, nn.Linear))
-            (decay if is_weight else no_decay).append(param)
-    return [{"params": no_decay, "weight_decay": 0.0, "bias_like": True},
-            {"params": decay, "weight_decay": weight_decay, "bias_like": False}]
-
-
-def build_optimizer(model: nn.Module, config: TrainConfig, accumulate: int
-                    ) -> torch.optim.Optimizer:
-    weight_decay = config.weight_decay * config.batch * accumulate / config.nbs
-    groups = parameter_groups(model, weight_decay)
-    if config.optimizer.lower() == "sgd":
-        return torch.optim.SGD(groups, lr=config.lr0, momentum=config.momentum, nesterov=True)
-    if config.optimizer.lower() == "adamw":
-        return torch.optim.AdamW(groups, lr=config.lr0, betas=(config.momentum, 0.999))
-    raise ValueError(f"optimizer {config.optimizer!r}: use SGD or AdamW")
-
-
-def lr_factor(config: TrainConfig, epoch: float) -> float:
-    """Learning-rate multiplier at ``epoch``: from 1 down to ``lrf``."""
-    x = min(epoch / max(config.epochs, 1), 1.0)
-    if config.schedule == "cosine":
-        return ((1 - math.cos(math.pi * x)) / 2) * (config.lrf - 1) + 1
-    if config.schedule == "linear":
-        return (1 - x) * (1.0 - config.lrf) + config.lrf
-    raise ValueError(f"schedule {config.schedule!r}: use cosine or linear")
-
-
-def set_learning_rate(optimizer: torch.optim.Optimizer, config: TrainConfig, epoch: int,
-                      iteration: int, warmup_iterations: int) -> None:
-    """The epoch's learning rate, with YOLOv5's linear warm-up over the first iterations
-    (biases start high at ``warmup_bias_lr``, the rest at 0; momentum rises too)."""
-    target = config.lr0 * lr_factor(config, epoch)
-    for group in optimizer.param_groups:
-        if iteration < warmup_iterations:
-            t = iteration / warmup_iterations
-            start = config.warmup_bias_lr if group["bias_like"] else 0.0
-            group["lr"] = start + t * (target - start)
-            if "momentum" in group:
-                group["momentum"] = config.warmup_momentum + t * (
-                    config.momentum - config.warmup_momentum)
-        else:
-            group["lr"] = target
-            if "momentum" in group:
-                group["momentum"] = config.momentum
-
-
 def augment_config(config: TrainConfig) -> AugmentConfig:
     return AugmentConfig(degrees=config.degrees, translate=config.translate, scale=config.scale,
                          shear=config.shear, flipud=config.flipud, fliplr=config.fliplr,
@@ -138,6 +86,30 @@ def build_model(config: TrainConfig) -> YOLOPose:
     if config.weights:
         return model_from_checkpoint(load_checkpoint(Path(config.weights)), config.weights)
     return YOLOPose(preset(config.model))
+
+
+def gradient_groups(model: nn.Module) -> dict[str, list[nn.Parameter]]:
+    """Parameters by part of the network, for the gradient norms in ``results.csv``: ``stem``,
+    ``stage1`` .. ``stage5``, ``neck``, ``head.det`` (boxes, objectness, classes) and
+    ``head.kpt`` (keypoint towers)."""
+    model = unwrap(model)
+    groups: dict[str, list[nn.Parameter]] = {}
+    for name, param in model.named_parameters():
+        parts = name.split(".")
+        if parts[0] == "backbone":
+            group = "stem" if parts[1] == "stem" else f"stage{int(parts[2]) + 1}"
+        elif parts[0] == "head":
+            group = "head.kpt" if parts[1] == "kpt" else "head.det"
+        else:
+            group = parts[0]
+        groups.setdefault(group, []).append(param)
+    return groups
+
+
+def _column(name: str) -> str:
+    """results.csv column of a training statistic: losses under ``train/``, gradient norms
+    (``grad/``) and assignment statistics (``pos/``) as they are."""
+    return name if name.startswith(("grad/", "pos/")) else f"train/{name}"
 
 
 def _write_results(path: Path, row: dict[str, Any]) -> None:
@@ -217,6 +189,14 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
     model.to(device)
 
     accumulate = max(round(config.nbs / (config.batch * dist.world_size())), 1)
+    if config.optimizer.lower() == "auto":
+        images_per_step = max(config.batch * dist.world_size(), config.nbs)
+        steps = math.ceil(len(train_set) / images_per_step) * config.epochs
+        config = resolve_optimizer(config, steps, model.config.num_classes)
+        log(f"optimizer auto: {config.optimizer} lr0 {config.lr0:g} momentum "
+            f"{config.momentum:g} for {steps} steps")
+        if is_main:
+            config.save(run_dir / "config.yaml")
     optimizer = build_optimizer(model, config, accumulate)
     ema = ModelEMA(model) if config.ema else None
     if checkpoint is not None:
@@ -241,7 +221,8 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
     bn_loader = build_dataloader(
         TeaShootDataset(config.data, "train", config.imgsz, False, cache=config.cache),
         config.batch, workers=config.workers)
-    warmup = max(round(config.warmup_epochs * len(loader)), 100) if config.warmup_epochs else 0
+    schedule = Schedule(optimizer, config, accumulate, warmup_iterations(config, len(loader)))
+    grad_groups = gradient_groups(model)
     sigmas = train_set.info.eval_oks_sigmas
     stale = 0 if checkpoint is None else checkpoint["train_state"].get("stale_epochs", 0)
 
@@ -257,10 +238,9 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
             train_set.augment.mosaic = 0.0
         losses = train_one_epoch(
             train_model, criterion, loader, optimizer, device, epoch, ema=ema,
-            accumulate=accumulate, scaler=scaler, bf16=config.bf16, amp=config.amp,
-            clip_grad=config.clip_grad, first_iteration=epoch * len(loader),
-            adjust_lr=lambda i, e=epoch: set_learning_rate(optimizer, config, e, i, warmup),
-            progress=progress and is_main, log=log)
+            schedule=lambda i, e=epoch: schedule(e, i), scaler=scaler, bf16=config.bf16,
+            amp=config.amp, clip_grad=config.clip_grad, first_iteration=epoch * len(loader),
+            grad_groups=grad_groups, progress=progress and is_main, log=log)
         if config.time_limit:  # re-estimated each epoch (saved with the checkpoint)
             per_epoch = (time.time() - fit_started) / (epoch + 1 - start_epoch)
             fits = start_epoch + max(epoch + 1 - start_epoch,
@@ -296,10 +276,10 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
             save_checkpoint(weights_dir / "last.pt", state)
             if improved and metrics:  # best.pt is for inference: no optimiser or raw weights
                 save_checkpoint(weights_dir / "best.pt", inference_state(state))
-            row = {"epoch": epoch, **{f"train/{k}": round(v, 5) for k, v in losses.items()},
+            row = {"epoch": epoch, **{_column(k): round(v, 5) for k, v in losses.items()},
                    **{k: round(float(v), 5) for k, v in metrics.items()
                       if isinstance(v, (int, float))},
-                   "lr": optimizer.param_groups[1]["lr"], "fitness": round(fitness(metrics), 5),
+                   "lr": optimizer.param_groups[0]["lr"], "fitness": round(fitness(metrics), 5),
                    "seconds": round(time.time() - started, 1)}
             _write_results(run_dir / "results.csv", row)
             if time.time() - last_plot > PLOT_EVERY_S:

@@ -9,7 +9,8 @@ from typing import Any
 
 import torch
 from torch import nn
-from tqdm import tqdm
+
+from yolopc.progress import progress_bar
 
 
 def autocast_for(device: torch.device, bf16: bool, amp: bool):
@@ -27,6 +28,15 @@ def move_batch(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
             for k, v in batch.items()}
 
 
+def gradient_norms(groups: dict[str, list[torch.Tensor]]) -> dict[str, float]:
+    """L2 norm of the current gradients of each named group of parameters."""
+    norms = {}
+    for name, params in groups.items():
+        squares = [p.grad.detach().float().pow(2).sum() for p in params if p.grad is not None]
+        norms[name] = float(torch.stack(squares).sum().sqrt()) if squares else 0.0
+    return norms
+
+
 def train_one_epoch(
     model: nn.Module,
     criterion: Callable[[list[torch.Tensor], dict], tuple[torch.Tensor, dict]],
@@ -37,38 +47,48 @@ def train_one_epoch(
     *,
     ema: Any = None,
     accumulate: int = 1,
-    adjust_lr: Callable[[int], None] | None = None,
+    schedule: Callable[[int], int] | None = None,
     scaler: torch.amp.GradScaler | None = None,
     bf16: bool = False,
     amp: bool = True,
     clip_grad: float = 10.0,
     first_iteration: int = 0,
+    grad_groups: dict[str, list[torch.Tensor]] | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> dict[str, float]:
     """Train ``model`` for one pass over ``loader``; returns the mean of each loss item.
 
-    The optimiser steps every ``accumulate`` batches (a nominal batch of ``accumulate`` x the
-    loader's). ``adjust_lr(i)`` is called with the global iteration index (``first_iteration``
-    plus the batch number) before each batch, for warm-up. A batch whose loss is not finite is
-    skipped (no backward, gradients dropped) and reported through ``log``.
+    The optimiser steps once ``accumulate`` batches have been accumulated, and after the last
+    batch. ``schedule(i)``, when given, is called with the global iteration index
+    (``first_iteration`` plus the batch number) before each batch: it sets the learning rates
+    and returns the accumulation for that iteration (warm-up ramps it). A batch whose loss is
+    not finite is skipped (no backward, gradients dropped) and reported through ``log``.
+
+    Besides the loss items (and ``loss``, their sum), the result holds ``skipped_batches``,
+    ``grad/total``: the mean pre-clipping gradient norm of the steps, ``grad/NAME`` for each
+    group of ``grad_groups`` (name -> parameters) and the means of the criterion's
+    ``last_stats`` (e.g. positives per target per level), when it has them.
+    The progress bar is drawn only when ``progress`` is true and the output is a terminal.
     """
     model.train()
     sums: dict[str, float] = {}
-    counted = skipped = 0
+    stats: dict[str, float] = {}
+    counted = skipped = steps = pending = 0
     optimizer.zero_grad(set_to_none=True)
-    bar = tqdm(loader, desc=f"epoch {epoch}", unit="batch", disable=not progress,
-               dynamic_ncols=True)
+    bar = progress_bar(loader, enabled=progress, desc=f"epoch {epoch}", unit="batch",
+                       dynamic_ncols=True)
     for i, batch in enumerate(bar):
         iteration = first_iteration + i
-        if adjust_lr is not None:
-            adjust_lr(iteration)
+        if schedule is not None:
+            accumulate = schedule(iteration)
         batch = move_batch(batch, device)
         with autocast_for(device, bf16, amp):
             outputs = model(batch["images"])
         loss, items = criterion([o.float() for o in outputs], batch)
         if not torch.isfinite(loss):
             skipped += 1
+            pending = 0
             optimizer.zero_grad(set_to_none=True)
             log(f"epoch {epoch} batch {i}: loss is {loss.item()}; step skipped")
             continue
@@ -76,19 +96,29 @@ def train_one_epoch(
             scaler.scale(loss).backward()
         else:
             loss.backward()
-        if (i + 1) % accumulate == 0 or i + 1 == len(loader):
+        pending += 1
+        if pending >= accumulate or i + 1 == len(loader):
             if scaler is not None:
                 scaler.unscale_(optimizer)
-            torch.nn.utils.clip_grad_norm_(model.parameters(), clip_grad)
+            norms = ({f"grad/{k}": v for k, v in gradient_norms(grad_groups).items()}
+                     if grad_groups else {})
+            norms["grad/total"] = float(torch.nn.utils.clip_grad_norm_(model.parameters(),
+                                                                       clip_grad))
+            for name, value in norms.items():
+                stats[name] = stats.get(name, 0.0) + value
             if scaler is not None:
                 scaler.step(optimizer)
                 scaler.update()
             else:
                 optimizer.step()
             optimizer.zero_grad(set_to_none=True)
+            steps += 1
+            pending = 0
             if ema is not None:
                 ema.update(model)
         counted += 1
+        for name, value in getattr(criterion, "last_stats", {}).items():
+            stats[f"batch/{name}"] = stats.get(f"batch/{name}", 0.0) + float(value)
         items = {**items, "loss": sum(float(v) for v in items.values())}
         for name, value in items.items():
             sums[name] = sums.get(name, 0.0) + float(value)
@@ -97,4 +127,9 @@ def train_one_epoch(
     means["skipped_batches"] = float(skipped)
     if counted == 0 and skipped:
         means = {name: math.nan for name in means} | {"skipped_batches": float(skipped)}
+    for name, value in stats.items():
+        if name.startswith("batch/"):
+            means[name.removeprefix("batch/")] = value / max(counted, 1)
+        else:
+            means[name] = value / max(steps, 1)
     return means

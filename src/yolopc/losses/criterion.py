@@ -27,6 +27,7 @@ Everything is computed in float32, autocast or not, on the device of the raw out
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -76,6 +77,9 @@ class PoseCriterion:
         kpt_l1_weight: gain of the optional L1 keypoint term; 0 (the default) leaves it out.
         balance: (L,) objectness weight per level; :func:`default_balance` when None.
         class_keypoint_mask: (nc, K) whether each class owns each slot.
+
+    After each call, ``last_stats`` holds the assignment of that batch: ``pos/P3`` ..
+    ``pos/P6``, the predictions assigned per target at each level (stride 2^n for Pn).
     """
 
     def __init__(
@@ -136,6 +140,7 @@ class PoseCriterion:
                       "kpt_vis": kpt_vis_weight}
         if kpt_l1_weight > 0:
             self.gains["kpt_l1"] = kpt_l1_weight
+        self.last_stats: dict[str, float] = {}
 
     @property
     def anchors(self) -> Tensor:
@@ -172,6 +177,9 @@ class PoseCriterion:
                 boxes, batch["batch_idx"].to(device), self.anchors.to(device), self.strides,
                 [x.shape[2:4] for x in raw], self.anchor_t,
             )
+            targets = max(len(boxes), 1)
+            self.last_stats = {f"pos/P{round(math.log2(stride))}": len(found.target) / targets
+                               for stride, found in zip(self.strides, assignments)}
             terms = {name: raw[0].new_zeros(()) for name in self.gains}
             for level, (x, found) in enumerate(zip(raw, assignments)):
                 obj_target = torch.zeros_like(x[..., 4])

@@ -28,6 +28,12 @@ def _zero_offsets(snake: SnakeConv) -> None:
     torch.nn.init.zeros_(snake.offset.bn.bias)
 
 
+def _bend(snake: SnakeConv) -> None:
+    """Give the offset branch (zero-started, a straight kernel) steps all over (-1, 1)."""
+    torch.nn.init.normal_(snake.offset.conv.weight, std=0.5)
+    torch.nn.init.ones_(snake.offset.bn.weight)
+
+
 def _point(sampled: torch.Tensor, k: int) -> torch.Tensor:
     """Samples of kernel point k from ``snake_sample``'s ``(B, H, W, K, C)`` as ``(B, C, H, W)``."""
     return sampled[:, :, :, k].permute(0, 3, 1, 2)
@@ -79,7 +85,7 @@ def test_snake_conv_matches_grid_sample_reference(
     torch.manual_seed(0)
     snake = SnakeConv(5, 6, kernel_size, morph, extend_scope)
     snake(torch.randn(3, 5, 9, 11))  # non-trivial BatchNorm statistics
-    torch.nn.init.normal_(snake.offset.conv.weight, std=0.5)  # steps all over (-1, 1)
+    _bend(snake)
     snake.train(training)
     reference = copy.deepcopy(snake)
     x = torch.randn(2, 5, 9, 11)
@@ -91,7 +97,7 @@ def test_snake_conv_gradients_match_grid_sample_reference(morph: str) -> None:
     """In float64 the two formulations agree to rounding, in every gradient."""
     torch.manual_seed(0)
     snake = SnakeConv(4, 5, K, morph, extend_scope=1.5).double()
-    torch.nn.init.normal_(snake.offset.conv.weight, std=0.5)
+    _bend(snake)
     reference = copy.deepcopy(snake)
     x = torch.randn(2, 4, 8, 10, dtype=torch.float64)
     grad = torch.randn(2, 5, 8, 10, dtype=torch.float64)
@@ -104,9 +110,23 @@ def test_snake_conv_gradients_match_grid_sample_reference(morph: str) -> None:
 
 
 @pytest.mark.parametrize("morph", ["x", "y"])
+def test_a_new_snake_starts_straight_and_sends_no_gradient_through_its_offsets(morph: str):
+    torch.manual_seed(0)
+    snake = SnakeConv(3, 4, K, morph)
+    x = torch.randn(2, 3, 11, 12, requires_grad=True)
+    assert torch.equal(snake.steps(x), torch.zeros(2, K, 11, 12))
+    _weighted_loss(snake(x)).backward()
+    assert not torch.any(snake.offset.conv.weight.grad)  # the offset path is closed ...
+    used = slice(0, K) if morph == "x" else slice(K, 2 * K)
+    scale_grad = snake.offset.bn.weight.grad[used]
+    assert (scale_grad[torch.arange(K) != C] != 0).all()  # ... but its scale learns to open it
+
+
+@pytest.mark.parametrize("morph", ["x", "y"])
 def test_snake_offset_conv_learns(morph: str) -> None:
     torch.manual_seed(0)
     snake = SnakeConv(3, 4, K, morph)
+    torch.nn.init.ones_(snake.offset.bn.weight)  # as after some training
     _weighted_loss(snake(torch.randn(2, 3, 11, 12))).backward()
     grad = snake.offset.conv.weight.grad
     assert grad is not None, "the offsets are cut from the graph"
@@ -119,6 +139,8 @@ def test_snake_offset_conv_learns(morph: str) -> None:
 def test_dsconv_offset_convs_learn() -> None:
     torch.manual_seed(0)
     m = DSConv(3, 4)
+    for snake in (m.snake_x, m.snake_y):
+        torch.nn.init.ones_(snake.offset.bn.weight)
     _weighted_loss(m(torch.randn(2, 3, 10, 9))).backward()
     assert m.snake_x.offset.conv.weight.grad[:K].abs().sum() > 0
     assert m.snake_y.offset.conv.weight.grad[K:].abs().sum() > 0

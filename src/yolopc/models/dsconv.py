@@ -150,6 +150,14 @@ class SnakeConv(nn.Module):
     ``conv`` (Conv + BatchNorm + SiLU) holds the K learned weights per channel pair as a (1, K)
     or (K, 1) kernel; it weighs the ``(B, H, W, K, c1)`` samples as a 1x1 convolution over
     ``K*c1`` channels.
+
+    The offset BatchNorm's scale starts at zero, as deformable convolutions start their offsets
+    at zero: the kernel starts as a straight line and bends as the scale learns. With a random
+    start, the offset path sends back to the input the feature map's spatial derivative summed
+    over all ``c1`` channels: at initialisation one DSConv block multiplied the gradient norm
+    by about 2.5 on its way to the input (a plain Conv block: 1.15, GhostConv 1.25), so the
+    five snake blocks of ``yolo-pc-n`` made the stem's gradient ~100x that of ``ghost-ela-n``.
+    Zero-started, a block's gain is 1.35.
     """
 
     def __init__(
@@ -169,6 +177,7 @@ class SnakeConv(nn.Module):
         self.kernel_size = kernel_size
         self.extend_scope = extend_scope
         self.offset = Conv(c1, 2 * kernel_size, 3, act=False)
+        nn.init.zeros_(self.offset.bn.weight)  # start straight: see the class docstring
         line = (1, kernel_size) if morph == "x" else (kernel_size, 1)
         self.conv = Conv(c1, c2, line, line, p=0)
 

@@ -329,6 +329,21 @@ def run_peer(name: str, data: Path, args: argparse.Namespace, runs: Path) -> dic
 # --- report ----------------------------------------------------------------------------
 
 
+def code_version() -> str | None:
+    """The git commit of the yolopc source in use (``+`` when it has uncommitted changes)."""
+    import yolopc
+
+    folder = Path(yolopc.__file__).parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=folder,
+                                capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "."], cwd=folder,
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return commit + ("+" if dirty else "")
+
+
 def _folder_name(label: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
 
@@ -466,6 +481,7 @@ def main() -> None:
         print(f"== training {label}", flush=True)
         row = (run_peer(name, data, args, runs) if is_peer(name)
                else run_ours(name, label, overrides, data, args, runs))
+        row["code"] = code_version()
         rows = [r for r in rows if r["label"] != label] + [row]
         print(f"== {label}: {row['train_seconds']:.0f} s; test " + ", ".join(
             f"{key} {_cell(row['test'][key], key)}" for key in TEST_COLUMNS), flush=True)

@@ -106,6 +106,21 @@ def gradient_groups(model: nn.Module) -> dict[str, list[nn.Parameter]]:
     return groups
 
 
+def build_criterion(model: YOLOPose, config: TrainConfig) -> PoseCriterion:
+    """The loss of ``config`` for ``model`` (gains scaled as YOLOv7 does with ``gain_scaling``)."""
+    box, obj, cls = config.box_weight, config.obj_weight, config.cls_weight
+    if config.gain_scaling:
+        levels = len(model.strides)
+        box *= 3 / levels
+        cls *= model.config.num_classes / 80 * 3 / levels
+        obj *= (config.imgsz / 640) ** 2 * 3 / levels
+    return PoseCriterion(
+        model, box_loss=model.config.box_loss, kpt_loss_sigmas=config.kpt_loss_sigmas,
+        anchor_t=config.anchor_t, box_weight=box, obj_weight=obj, cls_weight=cls,
+        kpt_weight=config.kpt_weight, kpt_vis_weight=config.kpt_vis_weight,
+        kpt_l1_weight=config.kpt_l1_weight, assigner=config.assigner)
+
+
 def _column(name: str) -> str:
     """results.csv column of a training statistic: losses under ``train/``, gradient norms
     (``grad/``) and assignment statistics (``pos/``) as they are."""
@@ -204,11 +219,7 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
         if ema is not None:
             ema.model.load_state_dict(checkpoint["model_state"])
             ema.updates = checkpoint["train_state"]["ema_updates"]
-    criterion = PoseCriterion(
-        model, box_loss=model.config.box_loss, kpt_loss_sigmas=config.kpt_loss_sigmas,
-        anchor_t=config.anchor_t, box_weight=config.box_weight, obj_weight=config.obj_weight,
-        cls_weight=config.cls_weight, kpt_weight=config.kpt_weight,
-        kpt_vis_weight=config.kpt_vis_weight, kpt_l1_weight=config.kpt_l1_weight)
+    criterion = build_criterion(model, config)
     train_model = dist.wrap(model, device)
     scaler = torch.amp.GradScaler("cuda") if device.type == "cuda" and config.amp else None
 

@@ -38,10 +38,14 @@ from torch import Tensor
 from yolopc import schema
 from yolopc.losses.assigner import LevelAssignment, assign_targets
 from yolopc.losses.iou import IOU_KINDS, bbox_iou
+from yolopc.losses.simota import simota_assign
 from yolopc.models.codec import decode_boxes, decode_keypoints
 
 if TYPE_CHECKING:
     from yolopc.models.yolo_pose import YOLOPose
+
+
+ASSIGNERS = ("static", "simota")
 
 
 def default_balance(num_levels: int) -> list[float]:
@@ -77,6 +81,10 @@ class PoseCriterion:
         kpt_l1_weight: gain of the optional L1 keypoint term; 0 (the default) leaves it out.
         balance: (L,) objectness weight per level; :func:`default_balance` when None.
         class_keypoint_mask: (nc, K) whether each class owns each slot.
+        assigner: ``static``, YOLOv7-pose's rule (every cell near the centre with a fitting
+            anchor, on every level: :func:`~yolopc.losses.assigner.assign_targets`), or
+            ``simota``, YOLOv7's dynamic choice among those cells by the current predictions
+            (:func:`~yolopc.losses.simota.simota_assign`).
 
     After each call, ``last_stats`` holds the assignment of that batch: ``pos/P3`` ..
     ``pos/P6``, the predictions assigned per target at each level (stride 2^n for Pn).
@@ -101,6 +109,7 @@ class PoseCriterion:
         kpt_l1_weight: float = 0.0,
         balance: Sequence[float] | None = None,
         class_keypoint_mask: Sequence[Sequence[bool]] = schema.CLASS_KEYPOINT_MASK,
+        assigner: str = "static",
     ) -> None:
         if (model is None) == (anchors is None or strides is None):
             raise ValueError("pass either a model or both anchors and strides")
@@ -133,6 +142,9 @@ class PoseCriterion:
                 f"{tuple(self.sigmas.shape)} and {tuple(self.owned.shape)}"
             )
         self.anchor_t = anchor_t
+        if assigner not in ASSIGNERS:
+            raise ValueError(f"unknown assigner {assigner!r}; choose one of {ASSIGNERS}")
+        self.assigner = assigner
         self.balance = list(balance) if balance is not None else default_balance(num_levels)
         if len(self.balance) != num_levels:
             raise ValueError(f"balance needs {num_levels} values, got {len(self.balance)}")
@@ -173,10 +185,13 @@ class PoseCriterion:
             boxes = batch["boxes"].to(device, torch.float32)
             classes = batch["classes"].to(device).long()
             keypoints = batch["keypoints"].to(device, torch.float32)
-            assignments = assign_targets(
-                boxes, batch["batch_idx"].to(device), self.anchors.to(device), self.strides,
-                [x.shape[2:4] for x in raw], self.anchor_t,
-            )
+            batch_idx, anchors = batch["batch_idx"].to(device), self.anchors.to(device)
+            if self.assigner == "simota":
+                assignments = simota_assign(raw, boxes, classes, batch_idx, anchors,
+                                            self.strides, self.num_classes, self.anchor_t)
+            else:
+                assignments = assign_targets(boxes, batch_idx, anchors, self.strides,
+                                             [x.shape[2:4] for x in raw], self.anchor_t)
             targets = max(len(boxes), 1)
             self.last_stats = {f"pos/P{round(math.log2(stride))}": len(found.target) / targets
                                for stride, found in zip(self.strides, assignments)}

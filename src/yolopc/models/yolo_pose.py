@@ -63,8 +63,6 @@ BACKBONE_WIDTHS: tuple[int, ...] = (64, 128, 256, 512, 768, 1024)
 NECK_WIDTHS: tuple[int, ...] = (128, 256, 384, 512)
 """Neck channels per output level (strides 8, 16, 32, 64); the head sees twice these."""
 
-BACKBONE_LEVELS: tuple[int, ...] = (1, 2, 3, 4)
-"""Backbone stages that feed the neck at strides 8, 16, 32, 64 (0 is the stride-4 stage)."""
 
 
 @dataclass(frozen=True)
@@ -85,6 +83,7 @@ class ModelConfig:
     ela_groups: int = 4
     dsconv_chain: tuple[tuple[int, int], ...] = ((1, 4), (2, 4), (3, 2))
     tower_depth: int = 6
+    num_levels: int = 4
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -174,7 +173,7 @@ class Backbone(nn.Module):
         for stage in self.stages:
             x = stage(x)
             features.append(x)
-        return [features[i] for i in BACKBONE_LEVELS]
+        return features[1:]  # every stage but the stride-4 one feeds the neck
 
 
 class Neck(nn.Module):
@@ -224,9 +223,12 @@ class YOLOPose(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.config = config
-        width = config.width
-        backbone_widths = tuple(scale_width(c, width) for c in BACKBONE_WIDTHS)
-        neck_widths = tuple(scale_width(c, width) for c in NECK_WIDTHS)
+        width, levels = config.width, config.num_levels
+        if not 1 <= levels <= len(STRIDES):
+            raise ValueError(f"num_levels {levels}: must be 1 to {len(STRIDES)}")
+        strides = STRIDES[:levels]
+        backbone_widths = tuple(scale_width(c, width) for c in BACKBONE_WIDTHS[:levels + 2])
+        neck_widths = tuple(scale_width(c, width) for c in NECK_WIDTHS[:levels])
         chain_depth = scale_depth(4, config.depth)
         conv: ConvFactory = GhostConv if config.ghost else Conv
         snakes = dict(config.dsconv_chain) if config.dsconv else {}
@@ -242,13 +244,12 @@ class YOLOPose(nn.Module):
                 return ELA(channels, config.ela_kernel, groups=config.ela_groups)
 
         self.backbone = Backbone(backbone_widths, chain_depth, conv, chain_convs)
-        self.neck = Neck(tuple(backbone_widths[i + 1] for i in BACKBONE_LEVELS), neck_widths,
-                         chain_depth, conv, attention)
+        self.neck = Neck(backbone_widths[2:], neck_widths, chain_depth, conv, attention)
         self.head = KeypointHead(tuple(2 * c for c in neck_widths), 3, config.num_classes,
-                                 config.num_keypoints, STRIDES, config.tower_depth)
-        self.register_buffer("strides", torch.tensor(STRIDES, dtype=torch.float32))
-        self.register_buffer("anchors", torch.tensor(config.anchors, dtype=torch.float32)
-                             .view(len(STRIDES), -1, 2))
+                                 config.num_keypoints, strides, config.tower_depth)
+        self.register_buffer("strides", torch.tensor(strides, dtype=torch.float32))
+        self.register_buffer("anchors", torch.tensor(config.anchors[:levels], dtype=torch.float32)
+                             .view(levels, -1, 2))
 
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
         return self.head(self.neck(self.backbone(images)))

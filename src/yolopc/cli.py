@@ -150,6 +150,19 @@ def add_analyze(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--json", action="store_true", help="print the summary as JSON")
     d.set_defaults(func=run_analyze_dataset)
+    a = what.add_parser("assignment", help="draw and check the assigned cells and decoded "
+                                           "targets of one augmented training batch")
+    a.add_argument("data", nargs="+", metavar="DATA [key=value ...]",
+                   help="dataset folder or its dataset.yaml, then training settings, e.g. "
+                        "assigner=simota mosaic=0")
+    a.add_argument("--model", default="yolo-pc-n", help="preset (default yolo-pc-n)")
+    a.add_argument("--imgsz", type=int, default=640)
+    a.add_argument("--images", type=int, default=4, help="images in the batch (default 4)")
+    a.add_argument("--out", type=Path, default=None,
+                   help="picture to write (default DATASET/analysis/assignment.jpg)")
+    a.add_argument("--seed", type=int, default=0)
+    a.add_argument("--json", action="store_true", help="print the report as JSON")
+    a.set_defaults(func=run_analyze_assignment)
 
 
 def run_analyze_dataset(args: argparse.Namespace) -> int:
@@ -158,6 +171,31 @@ def run_analyze_dataset(args: argparse.Namespace) -> int:
     summary = analyze_dataset(args.data, out_dir=args.out, split=args.split,
                               samples=args.samples, seed=args.seed)
     print(json.dumps(summary, indent=1, default=str) if args.json else format_summary(summary))
+    return 0
+
+
+def run_analyze_assignment(args: argparse.Namespace) -> int:
+    from yolopc.config import TrainConfig
+    from yolopc.viz.assignment import analyze_assignment
+
+    data, overrides = Path(args.data[0]), args.data[1:]
+    root = data.parent if data.suffix in (".yaml", ".yml") else data
+    config = TrainConfig(model=args.model, imgsz=args.imgsz, seed=args.seed).with_overrides(
+        overrides)
+    out = args.out or root / "analysis" / "assignment.jpg"
+    report = analyze_assignment(root, out, config, args.images)
+    if args.json:
+        print(json.dumps(report, indent=1))
+        return 0
+    print(report["anchors"])
+    print(f"assigner {report['assigner']}: {report['targets']} targets; positives per target "
+          + ", ".join(f"{k.removeprefix('pos/')} {v:.1f}"
+                      for k, v in report["positives_per_target"].items()))
+    for level, check in enumerate(report["levels"]):
+        print(f"  level {level}: {check['assigned']} assigned, {check['unreachable']} out of "
+              f"reach, decoded targets off by at most {check['box_error_px']:.2g} px (boxes) "
+              f"and {check['keypoint_error_px']:.2g} px (keypoints)")
+    print(f"picture: {report['picture']}")
     return 0
 
 

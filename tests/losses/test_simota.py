@@ -60,7 +60,7 @@ def test_images_do_not_share_candidates_and_an_empty_batch_assigns_nothing():
     boxes = torch.tensor([[12.0, 12.0, 28.0, 28.0], [30.0, 30.0, 46.0, 46.0]])
     found = simota_assign(zero_outputs(2), boxes, torch.tensor([0, 1]), torch.tensor([0, 1]),
                           ANCHORS, STRIDES, NC)
-    for level, image, *_, target in rows(found):
+    for _level, image, *_, target in rows(found):
         assert image == target
     empty = simota_assign(zero_outputs(), torch.zeros(0, 4), torch.zeros(0, dtype=torch.long),
                           torch.zeros(0, dtype=torch.long), ANCHORS, STRIDES, NC)

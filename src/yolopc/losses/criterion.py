@@ -86,8 +86,9 @@ class PoseCriterion:
             ``simota``, YOLOv7's dynamic choice among those cells by the current predictions
             (:func:`~yolopc.losses.simota.simota_assign`).
 
-    After each call, ``last_stats`` holds the assignment of that batch: ``pos/P3`` ..
-    ``pos/P6``, the predictions assigned per target at each level (stride 2^n for Pn).
+    After each call, ``last_assignments`` holds the assignment of that batch, one
+    :class:`~yolopc.losses.assigner.LevelAssignment` per level, and ``last_stats`` its counts:
+    ``pos/P3`` .. ``pos/P6``, the predictions assigned per target at each level (stride 2^n).
     """
 
     def __init__(
@@ -153,6 +154,7 @@ class PoseCriterion:
         if kpt_l1_weight > 0:
             self.gains["kpt_l1"] = kpt_l1_weight
         self.last_stats: dict[str, float] = {}
+        self.last_assignments: list[LevelAssignment] = []
 
     @property
     def anchors(self) -> Tensor:
@@ -192,6 +194,7 @@ class PoseCriterion:
             else:
                 assignments = assign_targets(boxes, batch_idx, anchors, self.strides,
                                              [x.shape[2:4] for x in raw], self.anchor_t)
+            self.last_assignments = assignments
             targets = max(len(boxes), 1)
             self.last_stats = {f"pos/P{round(math.log2(stride))}": len(found.target) / targets
                                for stride, found in zip(self.strides, assignments)}

@@ -20,6 +20,11 @@ split by ``yolopc val`` (Ultralytics' predictions as a COCO results file through
     python benchmarks/learning.py --data /data/tea/dataset.yaml --models yolo-pc-n \\
         --variant "sgd optimizer=SGD" --append
     python benchmarks/learning.py --data D --minutes 5 --models yolo-pc-n yolov8n-pose
+    python benchmarks/learning.py --data D --models yolo-pc-n --no-default --append \
+        --variant "levels3 model.num_levels=3 model.tower_depth=2"
+
+A variant's ``model.KEY=VALUE`` changes the network's ``ModelConfig`` (the run starts from an
+untrained checkpoint of that network); every other key is a ``TrainConfig`` setting.
 
 ``--minutes M`` trains each model for about M minutes instead (``time_limit`` for yolopc,
 ``time`` for Ultralytics) and skips the per-epoch scoring of the peers, which would eat into
@@ -56,6 +61,9 @@ from yolopc.data.synth import synthesize
 from yolopc.engine.fit import fit
 from yolopc.metrics import Evaluator, Predictions, load_coco_ground_truth
 from yolopc.metrics.coco_files import coco_results
+from yolopc.models.checkpoint import checkpoint_dict, save_checkpoint
+from yolopc.models.yolo_pose import ModelConfig, YOLOPose
+from yolopc.models.yolo_pose import preset as yolo_preset
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CONF, IOU, MAX_DET = 0.001, 0.65, 300
@@ -116,16 +124,30 @@ def _number(text: str | None) -> float | None:
     return None if text in (None, "") else float(text)
 
 
+def initial_weights(preset: str, changes: dict[str, Any], path: Path, seed: int) -> Path:
+    """An untrained checkpoint of ``preset`` with ``changes`` to its ModelConfig (a topology
+    variant: ``model.num_levels=3``), for ``fit`` to start from."""
+    config = ModelConfig.from_dict({**yolo_preset(preset).to_dict(), **changes})
+    torch.manual_seed(seed)
+    return save_checkpoint(path, checkpoint_dict(YOLOPose(config)))
+
+
 def run_ours(preset: str, label: str, overrides: dict[str, Any], data: Path,
              args: argparse.Namespace, runs: Path) -> dict[str, Any]:
     """Train a yolopc preset with ``fit``; its epochs from results.csv, its test metrics from
-    ``yolopc val``."""
+    ``yolopc val``. Overrides named ``model.KEY`` change the network's ModelConfig."""
+    folder = runs / "yolopc" / _folder_name(label)
+    shutil.rmtree(folder, ignore_errors=True)
+    changes = {k.removeprefix("model."): v for k, v in overrides.items() if k.startswith("model.")}
+    settings = {k: v for k, v in overrides.items() if not k.startswith("model.")}
+    if changes:
+        settings["weights"] = str(initial_weights(preset, changes, folder.with_name(
+            folder.name + "_init.pt"), args.seed))
     config = TrainConfig(data=str(data), model=preset, epochs=args.epochs, imgsz=args.imgsz,
                          batch=args.batch, workers=args.workers, seed=args.seed,
-                         project=str(runs / "yolopc"), name=_folder_name(label), exist_ok=True,
+                         project=str(folder.parent), name=folder.name, exist_ok=True,
                          patience=0, time_limit=args.minutes or 0.0)
-    config = config.with_overrides(overrides)
-    shutil.rmtree(Path(config.project) / config.name, ignore_errors=True)
+    config = config.with_overrides(settings)
     torch.set_num_threads(args.threads)
     started = time.perf_counter()
     run = fit(config, progress=False)

@@ -118,13 +118,17 @@ _PAPER_PRESETS: dict[str, ModelConfig] = {
     "yolo-pc": _variant("yolo-pc", True, True, True, "eiou"),
 }
 
-SCALES: dict[str, tuple[float, float]] = {
-    "": (1.0, 1.0),
-    "-m": (0.75, 0.75),
-    "-s": (0.5, 0.5),
-    "-n": (0.3125, 0.5),
+NANO_TOPOLOGY: dict[str, Any] = {}
+"""What the nano scale changes besides width and depth (see the module docstring)."""
+
+SCALES: dict[str, dict[str, Any]] = {
+    "": {"width": 1.0, "depth": 1.0},
+    "-m": {"width": 0.75, "depth": 0.75},
+    "-s": {"width": 0.5, "depth": 0.5},
+    "-n": {"width": 0.3125, "depth": 0.5, **NANO_TOPOLOGY},
 }
-"""Suffix -> (width, depth) multipliers."""
+"""Suffix -> the ModelConfig fields of that scale: width and depth multipliers, and for the
+nano its own topology."""
 
 
 def preset_names() -> list[str]:
@@ -134,12 +138,12 @@ def preset_names() -> list[str]:
 
 def preset(name: str) -> ModelConfig:
     """The config of a named preset, e.g. ``yolo-pc-n`` or ``yolov7-w6-pose``."""
-    for suffix, (width, depth) in SCALES.items():
+    for suffix, fields in SCALES.items():
         base = name[: len(name) - len(suffix)] if suffix else name
         if suffix and not name.endswith(suffix):
             continue
         if base in _PAPER_PRESETS:
-            return replace(_PAPER_PRESETS[base], name=name, width=width, depth=depth)
+            return replace(_PAPER_PRESETS[base], name=name, **fields)
     raise ValueError(f"unknown model preset {name!r}; choose one of: {', '.join(preset_names())}")
 
 

@@ -283,7 +283,7 @@ class PeerProbe:
         assigner._probed = True
 
     def on_fit_epoch_end(self, trainer: Any) -> None:
-        if any(e["epoch"] == trainer.epoch for e in self.epochs):
+        if self.grad_steps == 0 or any(e["epoch"] == trainer.epoch for e in self.epochs):
             return  # called again after the final validation of best.pt
         started = time.perf_counter()
         epoch_seconds = float(trainer.epoch_time or 0.0) - self.probe_seconds

@@ -64,6 +64,7 @@ class TrainConfig:
     kpt_loss_sigmas: tuple[float, ...] = schema.DEFAULT_KPT_LOSS_SIGMAS
     anchor_t: float = 4.0
     assigner: str = "static"
+    obj_target: str = "box"
     gain_scaling: bool = False
     """YOLOv7's scaling of the loss gains by the number of levels, classes and image size:
     box x 3/L, cls x nc/80 x 3/L, obj x (imgsz/640)^2 x 3/L."""

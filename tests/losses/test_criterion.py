@@ -333,3 +333,25 @@ def test_rejects_wrong_shapes_and_names() -> None:
         make_criterion(kpt_loss_sigmas=(0.1,) * 4)
     with pytest.raises(ValueError, match="levels"):
         make_criterion()(random_raw()[:3], two_shoots())
+
+
+def test_objectness_target_is_the_plain_iou_when_asked_and_the_box_similarity_by_default():
+    """EIoU goes negative for a poor box where IoU does not: with obj_target=iou an assigned
+    prediction still learns a positive objectness."""
+    anchors = torch.tensor([[[16.0, 16.0]] * 3])
+    raw = [torch.zeros(1, 3, 8, 8, 25)]
+    raw[0][..., 2:4] = 1.5  # every box 2.7x the anchor's side: IoU ~0.14, EIoU < 0
+    raw[0][..., 4] = -3.0  # low objectness everywhere
+    batch = {"batch_idx": torch.tensor([0]), "classes": torch.tensor([0]),
+             "boxes": torch.tensor([[12.0, 12.0, 28.0, 28.0]]),
+             "keypoints": torch.zeros(1, 6, 3)}
+    targets = {}
+    for obj_target in ("box", "iou"):
+        criterion = PoseCriterion(anchors=anchors, strides=(8,), box_loss="eiou",
+                                  obj_target=obj_target, balance=[1.0])
+        _, items = criterion(raw, batch)
+        targets[obj_target] = float(items["obj"])
+    # a positive target raises the BCE against the (low) predicted objectness
+    assert targets["iou"] > targets["box"]
+    with pytest.raises(ValueError, match="obj_target"):
+        PoseCriterion(anchors=anchors, strides=(8,), obj_target="giou", balance=[1.0])

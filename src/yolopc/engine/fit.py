@@ -118,7 +118,8 @@ def build_criterion(model: YOLOPose, config: TrainConfig) -> PoseCriterion:
         model, box_loss=model.config.box_loss, kpt_loss_sigmas=config.kpt_loss_sigmas,
         anchor_t=config.anchor_t, box_weight=box, obj_weight=obj, cls_weight=cls,
         kpt_weight=config.kpt_weight, kpt_vis_weight=config.kpt_vis_weight,
-        kpt_l1_weight=config.kpt_l1_weight, assigner=config.assigner)
+        kpt_l1_weight=config.kpt_l1_weight, assigner=config.assigner,
+        obj_target=config.obj_target)
 
 
 def _column(name: str) -> str:

@@ -18,9 +18,10 @@ predictions that learn each target. Over those M_l predictions:
   ``(|dx| + |dy|) / sqrt(s)``, a direct pull on the keypoints that helps early training.
 
 and over every prediction of the level, ``obj``: BCE of the objectness logits against 0,
-except at assigned predictions, whose target is their box similarity (detached, clamped to
->= 0), times the level's balance weight. Each term is summed over levels, multiplied by its
-weight, and the total is multiplied by the batch size, as in YOLOv5 and YOLOv7.
+except at assigned predictions, whose target is their box similarity or IoU (``obj_target``;
+detached, clamped to >= 0), times the level's balance weight. Each term is summed over
+levels, multiplied by its weight, and the total is multiplied by the batch size, as in YOLOv5
+and YOLOv7.
 
 Everything is computed in float32, autocast or not, on the device of the raw outputs.
 """
@@ -85,6 +86,11 @@ class PoseCriterion:
             anchor, on every level: :func:`~yolopc.losses.assigner.assign_targets`), or
             ``simota``, YOLOv7's dynamic choice among those cells by the current predictions
             (:func:`~yolopc.losses.simota.simota_assign`).
+        obj_target: the objectness target of an assigned prediction: ``box``, the box loss's
+            similarity (YOLOv7: CIoU; for EIoU presets EIoU), or ``iou``, the plain IoU. EIoU's
+            width and height penalties make it negative for most early predictions (at
+            initialisation half the stride-8 and 95% of the stride-16 positives of
+            ``yolo-pc-n``), so with ``box`` those positives learn an objectness of 0.
 
     After each call, ``last_assignments`` holds the assignment of that batch, one
     :class:`~yolopc.losses.assigner.LevelAssignment` per level, and ``last_stats`` its counts:
@@ -111,6 +117,7 @@ class PoseCriterion:
         balance: Sequence[float] | None = None,
         class_keypoint_mask: Sequence[Sequence[bool]] = schema.CLASS_KEYPOINT_MASK,
         assigner: str = "static",
+        obj_target: str = "box",
     ) -> None:
         if (model is None) == (anchors is None or strides is None):
             raise ValueError("pass either a model or both anchors and strides")
@@ -146,6 +153,9 @@ class PoseCriterion:
         if assigner not in ASSIGNERS:
             raise ValueError(f"unknown assigner {assigner!r}; choose one of {ASSIGNERS}")
         self.assigner = assigner
+        if obj_target not in ("box", "iou"):
+            raise ValueError(f"obj_target {obj_target!r}: use box or iou")
+        self.obj_target = obj_target
         self.balance = list(balance) if balance is not None else default_balance(num_levels)
         if len(self.balance) != num_levels:
             raise ValueError(f"balance needs {num_levels} values, got {len(self.balance)}")
@@ -228,7 +238,8 @@ class PoseCriterion:
     ) -> tuple[dict[str, Tensor], Tensor]:
         """The box, class and keypoint losses of one level's M assigned predictions.
 
-        Returns the per-term means and the (M,) box similarities (the objectness targets).
+        Returns the per-term means and the (M,) objectness targets before clamping: the box
+        loss's similarity, or the plain IoU with ``obj_target="iou"``.
         """
         nc, k = self.num_classes, self.num_keypoints
         pred = x[found.image, found.anchor, found.grid_y, found.grid_x]  # (M, NO)
@@ -241,6 +252,8 @@ class PoseCriterion:
         pred_box = decode_boxes(box_raw, grid_xy, found.anchor_wh, 1.0)
         similarity = bbox_iou(pred_box, target_box, self.box_loss)
         terms = {"box": (1 - similarity).mean()}
+        if self.obj_target == "iou" and self.box_loss != "iou":
+            similarity = bbox_iou(pred_box.detach(), target_box, "iou")
 
         target_cls = classes[found.target]
         one_hot = F.one_hot(target_cls, nc).float()

@@ -40,3 +40,17 @@ def test_augment_below_the_originals_is_refused(tmp_path, capsys):
     main(["convert", str(tmp_path / "l"), str(tmp_path / "ds"), "--test-count", "0"])
     assert main(["augment", str(tmp_path / "ds"), "--target", "1"]) == 2
     assert "below" in capsys.readouterr().err
+
+
+def test_demo_command_defaults_are_the_demo_options():
+    from dataclasses import asdict
+
+    from yolopc.cli import build_parser
+    from yolopc.demo import DemoOptions
+
+    args = vars(build_parser().parse_args(["demo"]))
+    options = asdict(DemoOptions())
+    shared = set(args) & set(options)
+    assert {"out", "minutes", "images", "size", "imgsz", "batch", "difficulty", "workers",
+            "seed"} <= shared
+    assert {k: args[k] for k in shared} == {k: options[k] for k in shared}

@@ -330,12 +330,15 @@ def run_info(args: argparse.Namespace) -> int:
 def add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the whole pipeline on synthetic scenes: data, training, "
                        "evaluation, prediction")
+    # the defaults of yolopc.demo.DemoOptions (not imported here: it imports torch)
     p.add_argument("--out", type=Path, default=Path("demo"), help="working folder (default demo)")
     p.add_argument("--minutes", type=float, default=5.0, help="training budget (default 5)")
-    p.add_argument("--images", type=int, default=60, help="synthetic photos (default 60)")
-    p.add_argument("--size", type=_size, default=(384, 288), help="WxH (default 384x288)")
-    p.add_argument("--imgsz", type=int, default=256, help="network input (default 256)")
-    p.add_argument("--difficulty", choices=("easy", "normal", "hard"), default="easy")
+    p.add_argument("--images", type=int, default=240,
+                   help="synthetic photos (default 240; 12.5%% of them are the test split)")
+    p.add_argument("--size", type=_size, default=(640, 480), help="WxH (default 640x480)")
+    p.add_argument("--imgsz", type=int, default=320, help="network input (default 320)")
+    p.add_argument("--batch", type=int, default=16, help="batch (default 16)")
+    p.add_argument("--difficulty", choices=("easy", "normal", "hard"), default="normal")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run_demo)
@@ -346,8 +349,8 @@ def run_demo(args: argparse.Namespace) -> int:
     from yolopc.demo import run_demo as demo
 
     demo(DemoOptions(out=args.out, minutes=args.minutes, images=args.images, size=args.size,
-                     imgsz=args.imgsz, difficulty=args.difficulty, workers=args.workers,
-                     seed=args.seed))
+                     imgsz=args.imgsz, batch=args.batch, difficulty=args.difficulty,
+                     workers=args.workers, seed=args.seed))
     return 0
 
 

@@ -38,33 +38,30 @@ HOLDOUT_SEED_OFFSET = 10_000
 
 @dataclass
 class DemoOptions:
-    """What the demo runs. minutes: training budget; images: synthetic photos for the dataset;
-    size: (width, height) of each photo; imgsz: network input; holdout: unseen scenes to predict."""
+    """What the demo runs. minutes: training budget; images: synthetic photos for the dataset
+    (12.5% of them, at least 30 with the default 240, are the test split); size: (width,
+    height) of each photo; imgsz: network input; holdout: unseen scenes to predict."""
 
     out: Path = Path("demo")
     minutes: float = 5.0
-    images: int = 60
-    size: tuple[int, int] = (384, 288)
-    imgsz: int = 256
-    batch: int = 4
+    images: int = 240
+    size: tuple[int, int] = (640, 480)
+    imgsz: int = 320
+    batch: int = 16
     holdout: int = 4
-    difficulty: str = "easy"
+    difficulty: str = "normal"
     seed: int = 0
     workers: int = 2
     progress: bool = True
 
 
 def train_config(options: DemoOptions, data: Path) -> TrainConfig:
-    """Settings that learn within minutes on a CPU: AdamW at a steady rate with no warm-up
-    (the SGD warm-up's high bias rate would throw AdamW off), small batches for more steps,
-    no mosaic (the offline augmentation already doubled the train split), the L1 keypoint
-    term on."""
+    """``yolopc train``'s defaults with a time budget: the epoch count follows the minutes, so
+    the learning-rate schedule still runs to its end."""
     return TrainConfig(
         data=str(data), model="yolo-pc-n", epochs=300, imgsz=options.imgsz, batch=options.batch,
         workers=options.workers, seed=options.seed, project=str(options.out), name="train",
-        exist_ok=True, patience=0, optimizer="AdamW", lr0=0.003, lrf=0.3, weight_decay=5e-4,
-        warmup_epochs=0.0, nbs=options.batch, ema=False, precise_bn=8, mosaic=0.0, scale=0.2,
-        translate=0.1, kpt_l1_weight=1.0, time_limit=options.minutes)
+        exist_ok=True, patience=0, time_limit=options.minutes)
 
 
 def describe(result: Results) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -19,7 +20,7 @@ from yolopc.cli import main
 from yolopc.config import TrainConfig
 from yolopc.data.convert import ConvertOptions, convert_labelme
 from yolopc.data.synth import synthesize
-from yolopc.engine.fit import fit
+from yolopc.engine.fit import _write_results, fit
 from yolopc.models.checkpoint import load_checkpoint
 
 QUICK = dict(model="ghost-n", imgsz=64, batch=2, workers=0, epochs=2, warmup_epochs=0,
@@ -174,3 +175,15 @@ def test_image_size_must_be_a_multiple_of_64(dataset, tmp_path):
     with pytest.raises(ValueError, match="multiple of 64"):
         fit(_config(dataset, tmp_path, "bad", imgsz=160), progress=False)
     assert not (tmp_path / "bad").exists()
+
+
+def test_results_csv_aligns_columns_by_name_whatever_the_order_of_a_row(tmp_path):
+    path = tmp_path / "results.csv"
+    _write_results(path, {"epoch": 0, "grad/total": 9.0, "pos/P3": 7.0})
+    _write_results(path, {"epoch": 1, "pos/P3": 6.0, "grad/total": 5.0})  # another order
+    _write_results(path, {"epoch": 2, "grad/total": 4.0, "pos/P3": 5.0, "box_AP50": 0.5})
+    with path.open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert [r["grad/total"] for r in rows] == ["9.0", "5.0", "4.0"]
+    assert [r["pos/P3"] for r in rows] == ["7.0", "6.0", "5.0"]
+    assert [r["box_AP50"] for r in rows] == ["", "", "0.5"]

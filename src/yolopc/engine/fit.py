@@ -129,12 +129,24 @@ def _column(name: str) -> str:
 
 
 def _write_results(path: Path, row: dict[str, Any]) -> None:
-    new = not path.exists()
-    with path.open("a", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(row))
-        if new:
+    """Append ``row`` to results.csv under its header; a row with new columns rewrites the
+    file with the wider header (earlier rows get empty cells there)."""
+    rows: list[dict[str, Any]] = []
+    header = list(row)
+    if path.exists():
+        with path.open(newline="") as handle:
+            reader = csv.DictReader(handle)
+            rows = list(reader)
+            header = list(reader.fieldnames or [])
+    if not path.exists() or not set(row) <= set(header):
+        header += [key for key in row if key not in header]
+        with path.open("w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=header)
             writer.writeheader()
-        writer.writerow(row)
+            writer.writerows(rows + [row])
+        return
+    with path.open("a", newline="") as handle:
+        csv.DictWriter(handle, fieldnames=header).writerow(row)
 
 
 def inference_state(state: dict[str, Any]) -> dict[str, Any]:

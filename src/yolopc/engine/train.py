@@ -73,7 +73,8 @@ def train_one_epoch(
     """
     model.train()
     sums: dict[str, float] = {}
-    stats: dict[str, float] = {}
+    step_sums: dict[str, float] = {}  # per optimiser step: gradient norms
+    batch_sums: dict[str, float] = {}  # per batch: the criterion's statistics
     counted = skipped = steps = pending = 0
     optimizer.zero_grad(set_to_none=True)
     bar = progress_bar(loader, enabled=progress, desc=f"epoch {epoch}", unit="batch",
@@ -105,7 +106,7 @@ def train_one_epoch(
             norms["grad/total"] = float(torch.nn.utils.clip_grad_norm_(model.parameters(),
                                                                        clip_grad))
             for name, value in norms.items():
-                stats[name] = stats.get(name, 0.0) + value
+                step_sums[name] = step_sums.get(name, 0.0) + value
             if scaler is not None:
                 scaler.step(optimizer)
                 scaler.update()
@@ -118,7 +119,7 @@ def train_one_epoch(
                 ema.update(model)
         counted += 1
         for name, value in getattr(criterion, "last_stats", {}).items():
-            stats[f"batch/{name}"] = stats.get(f"batch/{name}", 0.0) + float(value)
+            batch_sums[name] = batch_sums.get(name, 0.0) + float(value)
         items = {**items, "loss": sum(float(v) for v in items.values())}
         for name, value in items.items():
             sums[name] = sums.get(name, 0.0) + float(value)
@@ -127,9 +128,7 @@ def train_one_epoch(
     means["skipped_batches"] = float(skipped)
     if counted == 0 and skipped:
         means = {name: math.nan for name in means} | {"skipped_batches": float(skipped)}
-    for name, value in stats.items():
-        if name.startswith("batch/"):
-            means[name.removeprefix("batch/")] = value / max(counted, 1)
-        else:
-            means[name] = value / max(steps, 1)
+    # always in this order (losses, gradient norms, statistics): results.csv relies on it
+    means.update({name: value / max(steps, 1) for name, value in step_sums.items()})
+    means.update({name: value / max(counted, 1) for name, value in batch_sums.items()})
     return means

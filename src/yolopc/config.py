@@ -51,7 +51,9 @@ class TrainConfig:
     nbs: int = 64
     clip_grad: float = 10.0
     ema: bool = True
-    precise_bn: int = 16
+    precise_bn: int = 4
+    """Training batches (unaugmented, read once and kept) over which BatchNorm statistics are
+    recomputed before each evaluation and save; 0 keeps the running averages."""
     bf16: bool = False
     amp: bool = True
     # loss

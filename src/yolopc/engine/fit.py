@@ -33,7 +33,7 @@ from yolopc.engine import distributed as dist
 from yolopc.engine.ema import ModelEMA, unwrap
 from yolopc.engine.evaluate import evaluate
 from yolopc.engine.optim import Schedule, build_optimizer, resolve_optimizer, warmup_iterations
-from yolopc.engine.precise_bn import recompute_bn_statistics
+from yolopc.engine.precise_bn import cached_batches, recompute_bn_statistics
 from yolopc.engine.train import train_one_epoch
 from yolopc.losses.anchors import check_anchors
 from yolopc.losses.criterion import PoseCriterion
@@ -242,9 +242,9 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
                               sampler=sampler)
     val_loader = (build_dataloader(val_set, config.batch, workers=config.workers)
                   if val_set is not None and is_main else None)
-    bn_loader = build_dataloader(
+    bn_batches = cached_batches(build_dataloader(
         TeaShootDataset(config.data, "train", config.imgsz, False, cache=config.cache),
-        config.batch, workers=config.workers)
+        config.batch, workers=config.workers), config.precise_bn) if is_main else []
     schedule = Schedule(optimizer, config, accumulate, warmup_iterations(config, len(loader)))
     grad_groups = gradient_groups(model)
     sigmas = train_set.info.eval_oks_sigmas
@@ -279,7 +279,8 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
             eval_model = ema.model if ema is not None else unwrap(model)
             if config.precise_bn:
                 recompute_bn_statistics(
-                    eval_model, (b["images"].to(device) for b in bn_loader), config.precise_bn)
+                    eval_model, (b.to(device).float().div_(255) for b in bn_batches),
+                    config.precise_bn)
             metrics = {}
             if val_loader is not None:
                 metrics = evaluate(eval_model, val_loader, device, conf=config.val_conf,

@@ -44,3 +44,15 @@ def recompute_bn_statistics(model: nn.Module, images: Iterable[torch.Tensor],
             m.running_mean.copy_(mean)
             m.running_var.copy_(var)
     return used
+
+
+def cached_batches(loader: Iterable[dict], count: int) -> list[torch.Tensor]:
+    """The ``images`` of the first ``count`` batches of ``loader``, kept as uint8 (B, 3, H, W):
+    exact for loader images (k / 255) at a quarter of the memory. The same batches then serve
+    every recomputation, without reading and letterboxing them again each epoch."""
+    batches = []
+    for batch in loader:
+        if len(batches) >= count:
+            break
+        batches.append(batch["images"].mul(255).round_().to(torch.uint8))
+    return batches

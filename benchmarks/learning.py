@@ -376,28 +376,35 @@ def _cell(value: float | None, key: str) -> str:
     return f"{value:.1f}" if key == "APK" else f"{value:.3f}"
 
 
-def format_table(rows: list[dict[str, Any]]) -> str:
-    """One line per run: test metrics, the best val box AP50 and its epoch, time per epoch,
-    gradient norms at the first epoch."""
-    width = max(len(row["label"]) for row in rows)
-    head = (f"{'model':<{width}}  " + "  ".join(f"{c:>11}" for c in TEST_COLUMNS)
-            + f"  {'val AP50 max':>12}  {'s/epoch':>7}  {'epochs':>6}  {'grad0 total':>11}"
-            + f"  {'grad0 stem':>10}")
-    lines = [head]
-    for row in rows:
-        epochs = row["epochs"]
-        curve = [(e.get("box_AP50"), e["epoch"]) for e in epochs if e.get("box_AP50") is not None]
-        best = max(curve) if curve else (None, None)
-        per_epoch = sum(e["epoch_seconds"] for e in epochs) / max(len(epochs), 1)
-        grad0 = epochs[0]["grad"] if epochs else {}
-        best_text = "-" if best[0] is None else f"{best[0]:.3f}@{best[1]}"
-        lines.append(
-            f"{row['label']:<{width}}  "
-            + "  ".join(f"{_cell(row['test'].get(c), c):>11}" for c in TEST_COLUMNS)
-            + f"  {best_text:>12}  {per_epoch:>7.1f}  {len(epochs):>6}"
-            + f"  {grad0.get('total', float('nan')):>11.3g}"
-            + f"  {grad0.get('stem', float('nan')):>10.3g}")
-    return "\n".join(lines)
+def table_cells(row: dict[str, Any]) -> list[str]:
+    """The cells of one run: its test metrics, the best val box AP50 and its epoch, seconds
+    per epoch, epochs, gradient norm at the first epoch (total and stem)."""
+    epochs = row["epochs"]
+    curve = [(e.get("box_AP50"), e["epoch"]) for e in epochs if e.get("box_AP50") is not None]
+    best = max(curve) if curve else (None, None)
+    per_epoch = sum(e["epoch_seconds"] for e in epochs) / max(len(epochs), 1)
+    grad0 = epochs[0]["grad"] if epochs else {}
+    return ([row["label"]] + [_cell(row["test"].get(c), c) for c in TEST_COLUMNS]
+            + ["-" if best[0] is None else f"{best[0]:.3f}@{best[1]}", f"{per_epoch:.1f}",
+               str(len(epochs)), f"{grad0.get('total', float('nan')):.3g}",
+               f"{grad0.get('stem', float('nan')):.3g}"])
+
+
+TABLE_HEAD = ["model", *TEST_COLUMNS, "val AP50 max", "s/epoch", "epochs", "grad0 total",
+              "grad0 stem"]
+
+
+def format_table(rows: list[dict[str, Any]], markdown: bool = False) -> str:
+    """The runs as an aligned text table, or a Markdown one."""
+    cells = [table_cells(row) for row in rows]
+    if markdown:
+        lines = ["| " + " | ".join(TABLE_HEAD) + " |",
+                 "|" + "---|" * len(TABLE_HEAD)]
+        return "\n".join(lines + ["| " + " | ".join(c) + " |" for c in cells])
+    widths = [max(len(r[i]) for r in [TABLE_HEAD, *cells]) for i in range(len(TABLE_HEAD))]
+    return "\n".join(
+        f"{r[0]:<{widths[0]}}  " + "  ".join(f"{v:>{w}}" for v, w in zip(r[1:], widths[1:]))
+        for r in [TABLE_HEAD, *cells])
 
 
 def plot_curves(rows: list[dict[str, Any]], path: Path) -> None:
@@ -470,7 +477,15 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=RESULTS / "learning.json")
     parser.add_argument("--append", action="store_true",
                         help="keep the runs already in --out (same data and settings)")
+    parser.add_argument("--report", action="store_true",
+                        help="train nothing: print the table of --out and redraw its curves")
+    parser.add_argument("--markdown", action="store_true", help="print the table as Markdown")
     args = parser.parse_args()
+    if args.report:
+        rows = json.loads(args.out.read_text())["rows"]
+        print(format_table(rows, args.markdown))
+        plot_curves(rows, args.out.with_name(f"{args.out.stem}_curves.png"))
+        return
     if (args.data is None) == (args.synth is None):
         parser.error("give --data or --synth")
     if args.minutes:
@@ -520,7 +535,7 @@ def main() -> None:
              f"{args.epochs} epochs") + f" at {args.imgsz} px, batch {args.batch}, "
           f"{args.threads} threads, {args.workers} loader workers; scored by yolopc val "
           f"(OKS sigma 0.05)")
-    print(format_table(rows))
+    print(format_table(rows, args.markdown))
     curves = args.out.with_name(f"{args.out.stem}_curves.png")
     plot_curves(rows, curves)
     print(f"wrote {args.out} and {curves}")

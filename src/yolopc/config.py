@@ -51,6 +51,9 @@ class TrainConfig:
     nbs: int = 64
     clip_grad: float = 10.0
     ema: bool = True
+    ema_tau: float = 2000.0
+    """Optimiser steps over which the EMA decay ramps up (YOLOv5: 2000; the decay is
+    0.9999 * (1 - exp(-steps / ema_tau))). A run much shorter than ema_tau averages little."""
     precise_bn: int = 4
     """Training batches (unaugmented, read once and kept) over which BatchNorm statistics are
     recomputed before each evaluation and save; 0 keeps the running averages."""

@@ -226,7 +226,7 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
         if is_main:
             config.save(run_dir / "config.yaml")
     optimizer = build_optimizer(model, config, accumulate)
-    ema = ModelEMA(model) if config.ema else None
+    ema = ModelEMA(model, tau=config.ema_tau) if config.ema else None
     if checkpoint is not None:
         optimizer.load_state_dict(checkpoint["train_state"]["optimizer"])
         if ema is not None:

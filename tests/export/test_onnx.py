@@ -38,7 +38,7 @@ COORDS = np.setdiff1d(np.arange(NO), SCORES)  # box xyxy, keypoint x and y (pixe
 
 
 def n_predictions(h: int, w: int) -> int:
-    return 3 * sum((h // s) * (w // s) for s in (8, 16, 32, 64))
+    return 3 * sum((h // s) * (w // s) for s in (8, 16, 32))  # the nano's three levels
 
 
 def assert_parity(actual: np.ndarray, expected: np.ndarray, side: int) -> None:
@@ -145,7 +145,7 @@ def test_metadata_round_trip(model: YOLOPose, static_path: Path, dynamic_path: P
     assert meta["keypoint_names"] == list(schema.KEYPOINT_NAMES)
     assert meta["class_keypoints"] == {k: list(v) for k, v in schema.CLASS_KEYPOINTS.items()}
     np.testing.assert_allclose(np.array(meta["anchors"]), model.anchors.numpy())
-    assert meta["strides"] == [8, 16, 32, 64]
+    assert meta["strides"] == [8, 16, 32]
     assert meta["preset"] == "yolo-pc-n" and meta["model_config"] == model.config.to_dict()
     assert (runner.imgsz, runner.dynamic) == (meta["imgsz"], meta["dynamic"]) == (IMGSZ, False)
     assert "objectness" in meta["output_layout"]

@@ -10,6 +10,7 @@ from yolopc.models.codec import PoseCodec
 from yolopc.models.dsconv import DSConv, SnakeConv
 from yolopc.models.ela import ELA
 from yolopc.models.ghost import GhostConv
+from yolopc.models.head import KeypointHead
 from yolopc.models.yolo_pose import YOLOPose, preset, preset_names
 
 TABLE_3 = {  # preset: (params in millions, GFLOPs at 640 x 640)
@@ -26,15 +27,29 @@ def _params(model: torch.nn.Module) -> int:
 
 
 @pytest.mark.parametrize("name", preset_names())
-def test_every_preset_gives_four_levels_at_two_sizes(name):
+def test_paper_sizes_give_four_levels_and_the_nano_three_at_two_sizes(name):
     torch.manual_seed(0)
     model = YOLOPose(preset(name)).eval()
+    strides = (8, 16, 32) if name.endswith("-n") else (8, 16, 32, 64)
+    assert model.strides.tolist() == list(strides)
+    assert tuple(model.anchors.shape) == (len(strides), 3, 2)
     for height, width in ((64, 64), (128, 192)):
         with torch.no_grad():
             outputs = model(torch.rand(2, 3, height, width))
         assert [tuple(o.shape) for o in outputs] == [
-            (2, 3, height // s, width // s, 25) for s in (8, 16, 32, 64)]
+            (2, 3, height // s, width // s, 25) for s in strides]
         assert all(torch.isfinite(o).all() for o in outputs)
+
+
+def test_nano_keeps_every_paper_module_in_its_own_topology():
+    model = YOLOPose(preset("yolo-pc-n"))
+    kinds = {type(m) for m in model.modules()}
+    assert {GhostConv, ELA, DSConv} <= kinds and model.config.box_loss == "eiou"
+    snakes = [name for name, m in model.named_modules() if isinstance(m, DSConv)]
+    assert snakes and all(name.startswith("backbone.stages.2.") for name in snakes)
+    head = next(m for m in model.modules() if isinstance(m, KeypointHead))
+    depthwise = [m for m in head.kpt[0] if type(m).__name__ == "DWConv"]
+    assert len(depthwise) == 2
 
 
 @pytest.mark.parametrize("name", list(TABLE_3))

@@ -68,6 +68,9 @@ class TrainConfig:
     kpt_l1_weight: float = 0.0
     kpt_loss_sigmas: tuple[float, ...] = schema.DEFAULT_KPT_LOSS_SIGMAS
     anchor_t: float = 4.0
+    anchor_bpr: float = 0.98
+    """Re-fit the anchors when their best possible recall is below this (YOLOv5: 0.98); above
+    1, always fit them to the training boxes."""
     assigner: str = "static"
     obj_target: str = "box"
     gain_scaling: bool = False

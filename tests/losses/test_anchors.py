@@ -79,6 +79,18 @@ def test_anchors_that_fit_are_kept() -> None:
     assert report["bpr_after"] == report["bpr_before"]
 
 
+def test_a_threshold_above_one_fits_anchors_that_would_have_been_kept() -> None:
+    boxes = tea_boxes()
+    anchors, report = check_anchors_on_boxes(COCO_ANCHORS * 0.2, boxes, bpr_threshold=1.01)
+    assert report["refitted"] is True and report["bpr_after"] >= report["bpr_before"]
+    assert not torch.equal(anchors, COCO_ANCHORS * 0.2)
+    # the fitted anchors sit closer to the boxes: a better mean best-anchor ratio
+    def fit(a: torch.Tensor) -> float:
+        return float(ratio_metric(a.view(-1, 2).numpy(), boxes).max(axis=1).mean())
+
+    assert fit(anchors) > fit(COCO_ANCHORS * 0.2)
+
+
 def test_boxes_too_small_to_fit_keep_the_anchors() -> None:
     anchors, report = check_anchors_on_boxes(COCO_ANCHORS, np.full((5, 2), 1.0))
     assert report["bpr_before"] == 0.0 and not report["refitted"]

@@ -211,7 +211,8 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
         best_fitness = checkpoint["train_state"]["best_fitness"]
     elif config.autoanchor:
         anchors, report = check_anchors(model.anchors, train_set, config.imgsz,
-                                        config.anchor_t, seed=config.seed)
+                                        config.anchor_t, seed=config.seed,
+                                        bpr_threshold=config.anchor_bpr)
         log(report["message"])
         model.set_anchors(anchors)
     model.to(device)

@@ -148,6 +148,7 @@ def check_anchors(
     anchor_t: float = 4.0,
     generations: int = 300,
     seed: int = 0,
+    bpr_threshold: float = BPR_THRESHOLD,
 ) -> tuple[Tensor, dict[str, Any]]:
     """:func:`check_anchors_on_boxes` with the boxes of a training set.
 
@@ -161,7 +162,7 @@ def check_anchors(
     box_wh = dataset_box_wh(dataset)
     if imgsz is not None:
         box_wh = box_wh * (imgsz / dataset.imgsz)
-    return check_anchors_on_boxes(anchors, box_wh, anchor_t, generations, seed)
+    return check_anchors_on_boxes(anchors, box_wh, anchor_t, generations, seed, bpr_threshold)
 
 
 def check_anchors_on_boxes(
@@ -170,8 +171,13 @@ def check_anchors_on_boxes(
     anchor_t: float = 4.0,
     generations: int = 300,
     seed: int = 0,
+    bpr_threshold: float = BPR_THRESHOLD,
 ) -> tuple[Tensor, dict[str, Any]]:
-    """Keep the anchors if they cover the boxes (BPR >= 0.98), else fit new ones.
+    """Keep the anchors if they cover the boxes (BPR >= ``bpr_threshold``), else fit new ones.
+
+    A threshold above 1 always fits anchors to the boxes (kept unless their BPR is lower):
+    with no pretrained weights to stay compatible with, there is no reason to keep anchors
+    made for other data.
 
     Args:
         anchors: (L, A, 2) current anchors (w, h) pixels, levels from the finest (stride 8).
@@ -189,7 +195,7 @@ def check_anchors_on_boxes(
     bpr = best_possible_recall(current, box_wh, anchor_t)
     report: dict[str, Any] = {"bpr_before": bpr, "bpr_after": bpr, "refitted": False}
     summary = f"best possible recall {bpr:.4f} at anchor_t {anchor_t:g} over {len(box_wh)} boxes"
-    if bpr >= BPR_THRESHOLD:
+    if bpr >= bpr_threshold:
         report["message"] = f"anchors fit the data: {summary}"
         return current.clone(), report
 
@@ -198,7 +204,7 @@ def check_anchors_on_boxes(
         return current.clone(), report
     fitted = fit_anchors(box_wh, current[..., 0].numel(), anchor_t, generations, seed)
     new_bpr = best_possible_recall(fitted, box_wh, anchor_t)
-    if new_bpr <= bpr:
+    if new_bpr < bpr or (new_bpr == bpr and bpr_threshold <= 1):
         report["message"] = f"{summary}; re-fitted anchors reach only {new_bpr:.4f}, kept the old"
         return current.clone(), report
     report.update(bpr_after=new_bpr, refitted=True)

@@ -88,7 +88,7 @@ def analyze_assignment(data: Path, out: Path, config: TrainConfig, images: int =
     batch = next(iter(build_dataloader(dataset, images, shuffle=True, seed=config.seed)))
     model = YOLOPose(preset(config.model)).eval()
     anchors, report = check_anchors(model.anchors, dataset, config.imgsz, config.anchor_t,
-                                    seed=config.seed)
+                                    seed=config.seed, bpr_threshold=config.anchor_bpr)
     model.set_anchors(anchors)
     criterion = build_criterion(model, config)
     with torch.no_grad():

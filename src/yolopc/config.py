@@ -95,6 +95,9 @@ class TrainConfig:
     val_conf: float = 0.001
     val_iou: float = 0.65
     max_det: int = 300
+    recipe: str = "yolopc"
+    """The recipe the settings started from (see ``RECIPES``): ``yolopc``, the defaults, or
+    ``yolov7``, YOLOv7-pose's own."""
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -114,9 +117,18 @@ class TrainConfig:
         return cls(**values)
 
     def with_overrides(self, overrides: list[str] | dict[str, Any]) -> TrainConfig:
-        """A copy with ``key=value`` strings (or a dict) applied, values parsed as YAML."""
+        """A copy with ``key=value`` strings (or a dict) applied, values parsed as YAML.
+
+        A ``recipe`` among them sets every setting of that recipe first (see ``RECIPES``), so
+        ``recipe=yolov7 lr0=0.02`` is YOLOv7's recipe with another learning rate.
+        """
         pairs = parse_overrides(overrides) if isinstance(overrides, list) else dict(overrides)
         current = self.to_dict()
+        if "recipe" in pairs:
+            name = pairs.pop("recipe")
+            if name not in RECIPES:
+                raise ValueError(f"recipe {name!r}: choose one of {sorted(RECIPES)}")
+            current.update(RECIPES[name], recipe=name)
         for key, value in pairs.items():
             if key not in current:
                 raise ValueError(f"unknown training setting {key!r}")
@@ -128,10 +140,32 @@ class TrainConfig:
 
     @classmethod
     def load(cls, path: Path) -> TrainConfig:
+        """Settings from a YAML mapping (a ``recipe`` in it applies first, as in
+        :meth:`with_overrides`); ``config.yaml`` of a run reads back as it was."""
         data = yaml.safe_load(Path(path).read_text()) or {}
         if not isinstance(data, dict):
             raise ValueError(f"{path}: expected a mapping of training settings")
+        if "recipe" in data:
+            name = data["recipe"]
+            if name not in RECIPES:
+                raise ValueError(f"{path}: recipe {name!r}: choose one of {sorted(RECIPES)}")
+            data = {**RECIPES[name], **data}
         return cls.from_dict(data)
+
+
+YOLOV7_RECIPE: dict[str, Any] = {
+    "optimizer": "SGD", "lr0": 0.01, "lrf": 0.01, "momentum": 0.937, "schedule": "cosine",
+    "warmup_bias_lr": 0.1, "nbs": 64, "close_mosaic": 0, "obj_target": "box",
+    "kpt_l1_weight": 0.0, "ema_tau": 2000.0, "anchor_bpr": 0.98,
+}
+"""YOLOv7-pose's recipe (its ``hyp.pose.yaml`` and ``train.py``) for what the yolopc defaults
+change; the loss gains, augmentation and schedule length are the same in both."""
+
+RECIPES: dict[str, dict[str, Any]] = {
+    "yolopc": {key: getattr(TrainConfig(), key) for key in YOLOV7_RECIPE},
+    "yolov7": YOLOV7_RECIPE,
+}
+"""Named sets of training settings: ``recipe=yolov7`` trains as YOLOv7-pose does."""
 
 
 def _sigmas(value: Any) -> tuple[float, ...]:

@@ -13,7 +13,7 @@ from yolopc.models.checkpoint import CheckpointError, load_checkpoint
 def saved(tmp_path_factory):
     torch.manual_seed(0)
     model = YOLOPC.from_preset("yolo-pc-n")
-    model.model.set_anchors(torch.arange(1, 25, dtype=torch.float32).view(4, 3, 2) * 4)
+    model.model.set_anchors(torch.arange(1, 19, dtype=torch.float32).view(3, 3, 2) * 4)
     path = tmp_path_factory.mktemp("ckpt") / "best.pt"
     model.save(path, train_args={"epochs": 3}, metrics={"pose_AP50": 0.5}, epoch=2)
     return model, path
@@ -27,7 +27,7 @@ def test_checkpoint_is_a_plain_dict_readable_with_weights_only(saved):
     assert checkpoint["keypoint_names"][5] == "picking_point"
     assert checkpoint["model_config"]["name"] == "yolo-pc-n"
     assert checkpoint["train_args"] == {"epochs": 3} and checkpoint["epoch"] == 2
-    assert checkpoint["anchors"].shape == (4, 3, 2)
+    assert checkpoint["anchors"].shape == (3, 3, 2)
 
 
 def test_load_restores_the_exact_model(saved):

@@ -80,11 +80,12 @@ def test_switches_put_the_paper_modules_in_place():
     assert preset("yolo-pc").box_loss == "eiou" and preset("ghost-ela-dsconv").box_loss == "ciou"
 
 
-def test_nano_costs_about_what_yolov8n_pose_costs():
+def test_nano_costs_no_more_than_yolov8n_pose():
+    """yolov8n-pose: 9.4 GFLOPs at 640; the nano must not cost more, nor be a toy."""
     model = YOLOPose(preset("yolo-pc-n")).eval()
     with FlopCounterMode(display=False) as counter, torch.no_grad():
         model(torch.zeros(1, 3, 320, 320))
-    assert 6.0 < 4 * counter.get_total_flops() / 1e9 < 12.0
+    assert 4.0 < 4 * counter.get_total_flops() / 1e9 < 9.4
     sizes = [_params(YOLOPose(preset(f"yolo-pc{s}"))) for s in ("-n", "-s", "-m")]
     assert sizes == sorted(sizes) and sizes[-1] < TABLE_3["yolo-pc"][0] * 1e6
 
@@ -134,11 +135,11 @@ def test_fused_model_matches_unfused():
 
 def test_anchors_given_to_the_model_drive_decoding():
     model = YOLOPose(preset("yolo-pc-n")).eval()
-    anchors = torch.arange(1, 25, dtype=torch.float32).view(4, 3, 2) * 5
+    anchors = torch.arange(1, 19, dtype=torch.float32).view(3, 3, 2) * 5
     model.set_anchors(anchors)
     assert torch.equal(model.anchors, anchors)
     assert model.config.anchors[0] == (5.0, 10.0, 15.0, 20.0, 25.0, 30.0)
     with torch.no_grad():
         raw = model(torch.rand(1, 3, 64, 64))
     boxes = PoseCodec(model.strides.tolist(), model.anchors).decode(raw)["boxes"]
-    assert boxes.shape == (1, 3 * (64 + 16 + 4 + 1), 4)
+    assert boxes.shape == (1, 3 * (64 + 16 + 4), 4)

@@ -38,4 +38,4 @@ def test_every_assigned_target_decodes_back_from_its_cell(dataset, tmp_path, cap
     positives = report["positives_per_target"]
     assert sum(positives.values()) == pytest.approx(assigned / report["targets"])
     picture = cv2.imread(str(out))
-    assert picture.shape[1] >= 256 * 5  # the batch image, then one panel per level
+    assert picture.shape[1] >= 256 * (1 + len(report["levels"]))  # the batch, then each level

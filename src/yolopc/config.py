@@ -38,20 +38,21 @@ class TrainConfig:
     """Minutes of training (0: no limit). After every epoch the epoch count is set to what fits
     in the time left at the mean epoch time so far (never above ``epochs``), so the
     learning-rate schedule still runs to its end."""
-    # optimisation (yolopc.engine.optim): optimizer is auto, SGD or AdamW
-    optimizer: str = "SGD"
+    # optimisation (yolopc.engine.optim): optimizer is auto, SGD or AdamW. The defaults are
+    # the winners of the learning harness (docs/learning.md); recipe=yolov7 restores YOLOv7's.
+    optimizer: str = "auto"
     lr0: float = 0.01
     lrf: float = 0.01
     momentum: float = 0.937
     weight_decay: float = 5e-4
-    schedule: str = "cosine"
+    schedule: str = "linear"
     warmup_epochs: float = 3.0
     warmup_momentum: float = 0.8
     warmup_bias_lr: float = 0.1
-    nbs: int = 64
+    nbs: int = 16
     clip_grad: float = 10.0
     ema: bool = True
-    ema_tau: float = 2000.0
+    ema_tau: float = 100.0
     """Optimiser steps over which the EMA decay ramps up (YOLOv5: 2000; the decay is
     0.9999 * (1 - exp(-steps / ema_tau))). A run much shorter than ema_tau averages little."""
     precise_bn: int = 4
@@ -65,14 +66,14 @@ class TrainConfig:
     cls_weight: float = 0.3
     kpt_weight: float = 0.10
     kpt_vis_weight: float = 0.3
-    kpt_l1_weight: float = 0.0
+    kpt_l1_weight: float = 1.0
     kpt_loss_sigmas: tuple[float, ...] = schema.DEFAULT_KPT_LOSS_SIGMAS
     anchor_t: float = 4.0
     anchor_bpr: float = 0.98
     """Re-fit the anchors when their best possible recall is below this (YOLOv5: 0.98); above
     1, always fit them to the training boxes."""
     assigner: str = "static"
-    obj_target: str = "box"
+    obj_target: str = "iou"
     gain_scaling: bool = False
     """YOLOv7's scaling of the loss gains by the number of levels, classes and image size:
     box x 3/L, cls x nc/80 x 3/L, obj x (imgsz/640)^2 x 3/L."""
@@ -88,7 +89,7 @@ class TrainConfig:
     hsv_h: float = 0.015
     hsv_s: float = 0.7
     hsv_v: float = 0.4
-    close_mosaic: int = 0
+    close_mosaic: int = 10
     cache: bool = False
     # evaluation
     val: bool = True

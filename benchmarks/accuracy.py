@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from peers import PEERS, is_peer, offline_ultralytics
+from peers import PEERS, is_peer, offline_ultralytics, ultralytics_predictions
 from yolopc import YOLOPC
 from yolopc.config import TrainConfig, parse_overrides
 from yolopc.data.convert import ConvertOptions, convert_labelme
@@ -142,19 +142,8 @@ def predict_ours(weights: Path, data: Path, batch: int) -> dict[str, Predictions
 def predict_peer(weights: Path, data: Path, imgsz: int) -> dict[str, Predictions]:
     """File name -> an Ultralytics checkpoint's detections (original pixels) on the test split."""
     offline_ultralytics()
-    from ultralytics import YOLO
-
-    model = YOLO(str(weights))
-    source = load_dataset_yaml(data).image_dir(SPLIT)
-    found = {}
-    for result in model.predict(source=str(source), imgsz=imgsz, conf=CONF, iou=IOU,
-                                max_det=MAX_DET, device="cpu", stream=True, verbose=False):
-        boxes = result.boxes
-        keypoints = (result.keypoints.data.numpy() if result.keypoints is not None
-                     else np.zeros((0, 6, 3)))
-        found[Path(result.path).name] = _as_predictions(
-            boxes.xyxy.numpy(), boxes.conf.numpy(), boxes.cls.numpy(), keypoints)
-    return found
+    return ultralytics_predictions(weights, load_dataset_yaml(data).image_dir(SPLIT), imgsz,
+                                   CONF, IOU, MAX_DET)
 
 
 def score(predictions: dict[str, Predictions], data: Path) -> dict[str, Any]:

@@ -53,7 +53,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from peers import is_peer, offline_ultralytics
+from peers import is_peer, offline_ultralytics, ultralytics_predictions
 from yolopc.config import TrainConfig, parse_overrides
 from yolopc.data.convert import ConvertOptions, convert_labelme
 from yolopc.data.formats import load_dataset_yaml
@@ -177,25 +177,6 @@ def run_ours(preset: str, label: str, overrides: dict[str, Any], data: Path,
 
 
 # --- Ultralytics -----------------------------------------------------------------------
-
-
-def ultralytics_predictions(weights: Path, images: Path, imgsz: int) -> dict[str, Predictions]:
-    """File name -> detections (original pixels) of an Ultralytics checkpoint on a folder."""
-    from ultralytics import YOLO
-
-    model = YOLO(str(weights))
-    found = {}
-    for result in model.predict(source=str(images), imgsz=imgsz, conf=CONF, iou=IOU,
-                                max_det=MAX_DET, device="cpu", stream=True, verbose=False):
-        boxes = result.boxes
-        keypoints = (result.keypoints.data.numpy() if result.keypoints is not None
-                     else np.zeros((0, 6, 3)))
-        found[Path(result.path).name] = Predictions(
-            classes=boxes.cls.numpy().astype(np.int64).reshape(-1),
-            scores=boxes.conf.numpy().astype(np.float64).reshape(-1),
-            boxes=boxes.xyxy.numpy().astype(np.float64).reshape(-1, 4),
-            keypoints=keypoints.astype(np.float64).reshape(-1, 6, 3))
-    return found
 
 
 class PeerProbe:

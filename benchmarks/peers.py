@@ -65,6 +65,30 @@ def peer_model(name: str, train: bool = False) -> torch.nn.Module:
     return model.train()
 
 
+def ultralytics_predictions(weights: Path, images: Path, imgsz: int, conf: float = 0.001,
+                            iou: float = 0.65, max_det: int = 300) -> dict:
+    """File name -> ``yolopc.metrics.Predictions`` (original pixels) of an Ultralytics pose
+    checkpoint on every image of a folder."""
+    import numpy as np
+    from ultralytics import YOLO
+
+    from yolopc.metrics import Predictions
+
+    model = YOLO(str(weights))
+    found = {}
+    for result in model.predict(source=str(images), imgsz=imgsz, conf=conf, iou=iou,
+                                max_det=max_det, device="cpu", stream=True, verbose=False):
+        boxes = result.boxes
+        keypoints = (result.keypoints.data.numpy() if result.keypoints is not None
+                     else np.zeros((0, 6, 3)))
+        found[Path(result.path).name] = Predictions(
+            classes=boxes.cls.numpy().astype(np.int64).reshape(-1),
+            scores=boxes.conf.numpy().astype(np.float64).reshape(-1),
+            boxes=boxes.xyxy.numpy().astype(np.float64).reshape(-1, 4),
+            keypoints=keypoints.astype(np.float64).reshape(-1, 6, 3))
+    return found
+
+
 def own_peak_rss_mib() -> float:
     """This process's peak resident set size, MiB.
 

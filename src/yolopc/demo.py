@@ -121,9 +121,9 @@ def run_demo(options: DemoOptions) -> dict[str, Path]:
             found += len(result)
             print(f"  {Path(result.image).name}: {describe(result)}")
     if found == 0:
-        print(f"  no shoot reached confidence {predictor.conf}: {options.minutes:g} minutes on a "
-              "CPU only start the training of yolo-pc-n (watch box_AP50 in results.png); a "
-              "longer --minutes, or training on a GPU, gives a useful model")
+        print(f"  no shoot reached confidence {predictor.conf} after {options.minutes:g} "
+              "minutes of training: train longer (--minutes) or on a GPU, and watch box_AP50 "
+              "in results.png")
     paths = {"annotated images": out / "predictions", "prediction JSON": out / "predictions",
              "training curves": run / "results.png", "weights": best, "metrics": metrics_path}
     print("\nwhere things are:")

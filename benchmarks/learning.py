@@ -470,7 +470,9 @@ def main() -> None:
     if (args.data is None) == (args.synth is None):
         parser.error("give --data or --synth")
     if args.minutes:
-        args.epochs = 1000
+        # the cap the time limit shortens, as in yolopc demo; optimizer=auto counts its steps
+        # from it (below 10,000: AdamW), for yolopc and Ultralytics alike
+        args.epochs = 300
     torch.set_num_threads(args.threads)
     data = (args.data.resolve() if args.data else
             synthetic_dataset(args.work / "data", args.synth, tuple(args.size), args.seed))

@@ -396,7 +396,9 @@ def plot_curves(rows: list[dict[str, Any]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     figure, axes = plt.subplots(2, len(CURVES), figsize=(4 * len(CURVES), 6.5), squeeze=False)
-    for row in rows:
+    colours = plt.get_cmap("tab20").colors  # one colour per run up to 20, not the default 10
+    for index, row in enumerate(rows):
+        colour = colours[index % len(colours)]
         for column, key in enumerate(CURVES):
             points = [(e["epoch"], e["seconds"], e.get(key)) for e in row["epochs"]]
             points = [p for p in points if p[2] is not None and p[2] != -1]
@@ -405,9 +407,9 @@ def plot_curves(rows: list[dict[str, Any]], path: Path) -> None:
             epochs, seconds, values = zip(*points)
             style = "--" if row["peer"] else "-"
             axes[0][column].plot(epochs, values, style, marker="o", markersize=2,
-                                 label=row["label"])
+                                 color=colour, label=row["label"])
             axes[1][column].plot(seconds, values, style, marker="o", markersize=2,
-                                 label=row["label"])
+                                 color=colour, label=row["label"])
     for column, key in enumerate(CURVES):
         for line, x_label in enumerate(("epoch", "seconds of training")):
             axis = axes[line][column]

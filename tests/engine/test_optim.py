@@ -8,6 +8,7 @@ from torch import nn
 
 from yolopc.config import TrainConfig
 from yolopc.engine.optim import (
+    AUTO_ADAMW_LR,
     Schedule,
     build_optimizer,
     parameter_groups,
@@ -17,14 +18,14 @@ from yolopc.engine.optim import (
 from yolopc.models.common import Conv, ImplicitAdd
 
 
-def test_auto_picks_adamw_with_ultralytics_rate_for_short_runs_and_sgd_for_long_ones():
-    short = resolve_optimizer(TrainConfig(optimizer="auto"), steps=900, num_classes=2)
+def test_auto_picks_adamw_for_short_runs_and_sgd_for_long_ones():
+    short = resolve_optimizer(TrainConfig(optimizer="auto"), steps=900)
     assert (short.optimizer, short.lr0, short.momentum, short.warmup_bias_lr) == (
-        "AdamW", pytest.approx(0.001667), 0.9, 0.0)
-    long = resolve_optimizer(TrainConfig(optimizer="auto"), steps=20_000, num_classes=2)
+        "AdamW", AUTO_ADAMW_LR, 0.9, 0.0)
+    long = resolve_optimizer(TrainConfig(optimizer="auto"), steps=20_000)
     assert (long.optimizer, long.lr0, long.momentum) == ("SGD", 0.01, 0.937)
     chosen = TrainConfig(optimizer="SGD", lr0=0.02)
-    assert resolve_optimizer(chosen, steps=10, num_classes=2) is chosen
+    assert resolve_optimizer(chosen, steps=10) is chosen
 
 
 def test_groups_decay_conv_weights_only_and_single_out_biases():

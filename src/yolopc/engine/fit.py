@@ -221,7 +221,7 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
     if config.optimizer.lower() == "auto":
         images_per_step = max(config.batch * dist.world_size(), config.nbs)
         steps = math.ceil(len(train_set) / images_per_step) * config.epochs
-        config = resolve_optimizer(config, steps, model.config.num_classes)
+        config = resolve_optimizer(config, steps)
         log(f"optimizer auto: {config.optimizer} lr0 {config.lr0:g} momentum "
             f"{config.momentum:g} for {steps} steps")
         if is_main:

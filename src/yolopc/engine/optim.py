@@ -1,10 +1,12 @@
 """Optimiser, parameter groups, learning-rate schedule and warm-up of the training loop.
 
 ``optimizer="auto"`` (the default) picks by the length of the run, as Ultralytics does: AdamW
-with ``lr0 = 0.002 * 5 / (4 + nc)`` (0.00167 for two classes), betas (0.9, 0.999) and no bias
-warm-up for runs of fewer than ``AUTO_SGD_STEPS`` optimiser steps, and YOLOv7's SGD (lr 0.01,
-Nesterov momentum 0.937) for longer ones. Measured in ``docs/learning.md``: on a short CPU
-run, YOLOv7's SGD barely moves a network whose gradients are dominated by the backbone.
+with ``lr0 = AUTO_ADAMW_LR``, betas (0.9, 0.999) and no bias warm-up for runs of fewer than
+``AUTO_SGD_STEPS`` optimiser steps, and YOLOv7's SGD (lr 0.01, Nesterov momentum 0.937) for
+longer ones. Measured in ``docs/learning.md``: on a short CPU run, YOLOv7's SGD barely moves a
+network whose gradients are dominated by the backbone, and yolo-pc-n learns faster at
+``AUTO_ADAMW_LR`` than at Ultralytics' ``0.002 * 5 / (4 + nc)`` (0.00167 for two classes;
+``optimizer=AdamW lr0=0.00167 momentum=0.9 warmup_bias_lr=0`` gives Ultralytics' rule).
 
 Warm-up (YOLOv5 / Ultralytics): over the first ``warmup_epochs`` (never the last epoch) the
 learning rate of weights rises from 0 and that of biases falls from ``warmup_bias_lr`` to
@@ -26,9 +28,11 @@ from yolopc.config import TrainConfig
 
 AUTO_SGD_STEPS = 10_000
 """With ``optimizer=auto``, runs of at least this many optimiser steps use SGD."""
+AUTO_ADAMW_LR = 0.004
+"""AdamW's learning rate with ``optimizer=auto`` (ladder rung R11 of ``docs/learning.md``)."""
 
 
-def resolve_optimizer(config: TrainConfig, steps: int, num_classes: int) -> TrainConfig:
+def resolve_optimizer(config: TrainConfig, steps: int) -> TrainConfig:
     """``config`` with ``optimizer=auto`` replaced by the optimiser and rates it stands for.
 
     steps: optimiser steps of the whole run. Any other optimiser is returned unchanged.
@@ -37,8 +41,8 @@ def resolve_optimizer(config: TrainConfig, steps: int, num_classes: int) -> Trai
         return config
     if steps >= AUTO_SGD_STEPS:
         return replace(config, optimizer="SGD", lr0=0.01, momentum=0.937)
-    return replace(config, optimizer="AdamW", lr0=round(0.002 * 5 / (4 + num_classes), 6),
-                   momentum=0.9, warmup_bias_lr=0.0)
+    return replace(config, optimizer="AdamW", lr0=AUTO_ADAMW_LR, momentum=0.9,
+                   warmup_bias_lr=0.0)
 
 
 def parameter_groups(model: nn.Module, weight_decay: float) -> list[dict[str, Any]]:

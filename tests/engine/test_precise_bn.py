@@ -31,3 +31,15 @@ def test_cached_batches_are_exact_uint8_copies_of_loader_images():
     assert len(cached) == 3 and all(b.dtype == torch.uint8 for b in cached)
     for original, kept in zip(images, cached):
         assert torch.equal(kept.float() / 255, original)
+
+
+def test_cached_batches_read_no_batch_beyond_those_kept():
+    read = []
+
+    def loader():
+        for i in range(5):
+            read.append(i)
+            yield {"images": torch.zeros(1, 3, 2, 2)}
+
+    assert len(cached_batches(loader(), 3)) == 3 and read == [0, 1, 2]
+    assert cached_batches(loader(), 0) == [] and read == [0, 1, 2]

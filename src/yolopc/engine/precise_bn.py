@@ -8,6 +8,7 @@ statistics are recomputed as exact averages over a number of training batches.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable
 
 import torch
@@ -50,9 +51,7 @@ def cached_batches(loader: Iterable[dict], count: int) -> list[torch.Tensor]:
     """The ``images`` of the first ``count`` batches of ``loader``, kept as uint8 (B, 3, H, W):
     exact for loader images (k / 255) at a quarter of the memory. The same batches then serve
     every recomputation, without reading and letterboxing them again each epoch."""
-    batches = []
-    for batch in loader:
-        if len(batches) >= count:
-            break
-        batches.append(batch["images"].mul(255).round_().to(torch.uint8))
-    return batches
+    if count <= 0:  # not even start the loader (and its workers)
+        return []
+    return [batch["images"].mul(255).round_().to(torch.uint8)
+            for batch in itertools.islice(loader, count)]

@@ -127,9 +127,7 @@ class TrainConfig:
         current = self.to_dict()
         if "recipe" in pairs:
             name = pairs.pop("recipe")
-            if name not in RECIPES:
-                raise ValueError(f"recipe {name!r}: choose one of {sorted(RECIPES)}")
-            current.update(RECIPES[name], recipe=name)
+            current.update(recipe_settings(name), recipe=name)
         for key, value in pairs.items():
             if key not in current:
                 raise ValueError(f"unknown training setting {key!r}")
@@ -147,10 +145,10 @@ class TrainConfig:
         if not isinstance(data, dict):
             raise ValueError(f"{path}: expected a mapping of training settings")
         if "recipe" in data:
-            name = data["recipe"]
-            if name not in RECIPES:
-                raise ValueError(f"{path}: recipe {name!r}: choose one of {sorted(RECIPES)}")
-            data = {**RECIPES[name], **data}
+            try:
+                data = {**recipe_settings(data["recipe"]), **data}
+            except ValueError as error:
+                raise ValueError(f"{path}: {error}") from None
         return cls.from_dict(data)
 
 
@@ -167,6 +165,13 @@ RECIPES: dict[str, dict[str, Any]] = {
     "yolov7": YOLOV7_RECIPE,
 }
 """Named sets of training settings: ``recipe=yolov7`` trains as YOLOv7-pose does."""
+
+
+def recipe_settings(name: str) -> dict[str, Any]:
+    """The settings of recipe ``name`` (a key of ``RECIPES``); a clear error for any other."""
+    if name not in RECIPES:
+        raise ValueError(f"recipe {name!r}: choose one of {sorted(RECIPES)}")
+    return RECIPES[name]
 
 
 def _sigmas(value: Any) -> tuple[float, ...]:

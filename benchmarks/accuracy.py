@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from peers import PEERS, is_peer, offline_ultralytics, ultralytics_predictions
+from peers import PEERS, is_peer, offline_ultralytics, score_split, ultralytics_predictions
 from yolopc import YOLOPC
 from yolopc.config import TrainConfig, parse_overrides
 from yolopc.data.convert import ConvertOptions, convert_labelme
@@ -49,7 +49,7 @@ from yolopc.data.formats import load_dataset_yaml
 from yolopc.data.synth import synthesize
 from yolopc.engine.evaluate import predict_batches
 from yolopc.engine.fit import fit
-from yolopc.metrics import Evaluator, Predictions, load_coco_ground_truth
+from yolopc.metrics import Predictions
 
 OURS = ("yolo-pc-n",)
 DEFAULT_PEERS = ("yolov8n-pose", "yolo26n-pose")
@@ -148,12 +148,7 @@ def predict_peer(weights: Path, data: Path, imgsz: int) -> dict[str, Predictions
 
 def score(predictions: dict[str, Predictions], data: Path) -> dict[str, Any]:
     """yolopc's metrics of ``predictions`` against the test split's COCO file."""
-    info = load_dataset_yaml(data)
-    evaluator = Evaluator(sigmas=info.eval_oks_sigmas, max_detections=MAX_DET)
-    for image in load_coco_ground_truth(info.coco_path(SPLIT)).values():
-        evaluator.update(image.shoots, predictions.get(image.file_name, Predictions()),
-                         image_id=image.file_name, lighting=image.lighting)
-    return evaluator.compute()
+    return score_split(predictions, data, SPLIT)
 
 
 def _label(name: str, overrides: dict[str, Any]) -> str:

@@ -89,6 +89,20 @@ def ultralytics_predictions(weights: Path, images: Path, imgsz: int, conf: float
     return found
 
 
+def score_split(predictions: dict, data: Path, split: str = "test") -> dict:
+    """yolopc's metrics of ``predictions`` (file name -> ``Predictions``, original pixels)
+    against a split's COCO file, with the dataset's OKS sigmas."""
+    from yolopc.data.formats import load_dataset_yaml
+    from yolopc.metrics import Evaluator, Predictions, load_coco_ground_truth
+
+    info = load_dataset_yaml(Path(data))
+    evaluator = Evaluator(sigmas=info.eval_oks_sigmas, max_detections=300)
+    for image in load_coco_ground_truth(info.coco_path(split)).values():
+        evaluator.update(image.shoots, predictions.get(image.file_name, Predictions()),
+                         image_id=image.file_name, lighting=image.lighting)
+    return evaluator.compute()
+
+
 def own_peak_rss_mib() -> float:
     """This process's peak resident set size, MiB.
 

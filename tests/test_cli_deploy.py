@@ -75,7 +75,7 @@ def test_export_then_predict_with_onnx_runtime_and_no_torch(setup):
     onnx_path = weights.with_suffix(".onnx")
     assert onnx_path.is_file()
     main(["predict", str(root / "scenes"), "--weights", str(weights), *LOW, "--save-json",
-          "--project", str(root / "runs"), "--name", "torch"])
+          "--dtype", "fp32", "--project", str(root / "runs"), "--name", "torch"])
     argv = ["predict", str(root / "scenes"), "--weights", str(onnx_path), *LOW, "--save-json",
             "--project", str(root / "runs"), "--name", "onnx"]
     script = ("import sys; sys.modules['torch'] = None; from yolopc.cli import main; "
@@ -111,3 +111,29 @@ def test_predict_errors_are_messages(setup, tmp_path, capsys):
     assert "yolopc export --weights" in capsys.readouterr().err
     assert main(["export", "--weights", str(weights), "--imgsz", "100"]) == 2
     assert "multiple of 64" in capsys.readouterr().err
+
+
+def test_int8_export_and_val_of_any_exported_model(setup, tmp_path, capsys):
+    root, weights = setup
+    assert main(["convert", str(root / "scenes"), str(tmp_path / "ds"), "--test-count", "1",
+                 "--val-ratio", "0"]) == 0
+    assert main(["export", "--weights", str(weights), "--int8"]) == 2
+    assert "--int8 needs --data" in capsys.readouterr().err
+    out = tmp_path / "m.onnx"
+    assert main(["export", "--weights", str(weights), "--out", str(out), "--int8", "--data",
+                 str(tmp_path / "ds"), "--calib-images", "2", "--calib-method", "minmax"]) == 0
+    assert "m.int8.onnx" in capsys.readouterr().out and out.with_name("m.int8.onnx").is_file()
+    metrics = {}
+    for name, model in (("pt", weights), ("onnx", out), ("int8", out.with_name("m.int8.onnx"))):
+        capsys.readouterr()
+        assert main(["val", "--weights", str(model), "--data", str(tmp_path / "ds"), "--split",
+                     "test", "--json", "--conf", "0.0001", "--project", str(tmp_path / "val"),
+                     "--name", name]) == 0
+        metrics[name] = json.loads(capsys.readouterr().out)
+    assert set(metrics["int8"]) == set(metrics["pt"])
+    assert metrics["onnx"]["instances"] == metrics["pt"]["instances"] > 0
+    # the float export is the checkpoint's network: the same metrics, up to the order of
+    # near-tied scores of an untrained model (the exact scoring path is checked against
+    # labels in tests/engine/test_evaluate.py)
+    for key in ("box_AP50", "box_AP50_95", "pose_AP50"):
+        assert metrics["onnx"][key] == pytest.approx(metrics["pt"][key], abs=0.01), key

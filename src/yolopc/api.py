@@ -98,7 +98,7 @@ class YOLOPC:
     def predict(self, source: Any, conf: float = 0.25, iou: float = 0.45, kpt_conf: float = 0.5,
                 imgsz: int | None = None, device: str = "cpu", batch: int = 8,
                 max_det: int = 300, depth: Any = None, camera: Any = None,
-                stream: bool = False) -> Any:
+                stream: bool = False, dtype: str = "fp32") -> Any:
         """Shoots, grades, keypoints and poses in images: a list of
         :class:`~yolopc.inference.results.Results`, one per image or video frame (an iterator
         with ``stream=True``).
@@ -108,7 +108,9 @@ class YOLOPC:
         reuse (rebuilt when ``self.model`` is another network, e.g. after :meth:`train`).
         depth: a folder of depth maps (``NAME_depth.png``, mm), or an (H, W)
         array for a single array source; camera: intrinsics (dict with fx, fy, cx, cy, or a
-        camera.json path). Both are needed for 3D.
+        camera.json path). Both are needed for 3D. dtype: ``fp32`` (default), ``bf16``,
+        ``fp16`` (GPU) or ``auto`` (the faster of fp32 and the device's half type, timed once;
+        see :class:`~yolopc.inference.predictor.TorchBackend`).
         """
         import numpy as np
 
@@ -119,9 +121,10 @@ class YOLOPC:
             raise ValueError(f"imgsz {imgsz}: must be a multiple of 64 (the largest stride)")
         if camera is not None and not isinstance(camera, dict):
             camera = read_camera(camera)
-        key = (id(self.model), imgsz, device)
+        key = (id(self.model), imgsz, device, dtype)
         if self._backend_key != key:  # the fused copy is made once, not on every call
-            self._backend, self._backend_key = TorchBackend(self.model, imgsz, device), key
+            self._backend = TorchBackend(self.model, imgsz, device, dtype=dtype)
+            self._backend_key = key
         predictor = Predictor(self._backend, conf, iou, kpt_conf, max_det, batch)
         if isinstance(depth, np.ndarray):
             if not isinstance(source, np.ndarray):
@@ -133,15 +136,28 @@ class YOLOPC:
         return results if stream else list(results)
 
     def export(self, format: str = "onnx", path: str | Path | None = None,
-               imgsz: int | None = None, dynamic: bool = False, opset: int = 17) -> Path:
+               imgsz: int | None = None, dynamic: bool = False, opset: int = 17,
+               int8: bool = False, data: str | Path | None = None,
+               calib_images: int = 64) -> Path:
         """Write the network as ONNX (decoded head output; NMS stays outside) with the class
         names, keypoints, anchors and image size in its metadata. Default path: the
-        checkpoint's, with ``.onnx``."""
+        checkpoint's, with ``.onnx``.
+
+        With ``int8=True`` an int8 copy calibrated on ``calib_images`` train images of ``data``
+        is written beside it (``NAME.int8.onnx``, see :mod:`yolopc.export.quantize`), and its
+        path is returned."""
         if format != "onnx":
             raise ValueError(f"unknown export format {format!r}; supported: onnx")
+        if int8 and data is None:
+            raise ValueError("int8 export needs data: a dataset whose images calibrate it")
         from yolopc.export.onnx import export_onnx
 
         if path is None:
             path = self.path.with_suffix(".onnx") if self.path else Path("yolopc.onnx")
-        return export_onnx(self.model, Path(path), imgsz or self.imgsz, dynamic=dynamic,
-                           opset=opset)
+        written = export_onnx(self.model, Path(path), imgsz or self.imgsz, dynamic=dynamic,
+                              opset=opset)
+        if not int8:
+            return written
+        from yolopc.export.quantize import quantize_onnx
+
+        return quantize_onnx(written, data, images=calib_images)

@@ -247,13 +247,18 @@ def run_train(args: argparse.Namespace) -> int:
 
 def add_val(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("val", help="box and pose metrics of a model, or of a COCO results file")
-    p.add_argument("--weights", type=Path, help="checkpoint to evaluate")
+    p.add_argument("--weights", type=Path,
+                   help="checkpoint (.pt) or exported model (.onnx, float or int8) to evaluate")
     p.add_argument("--data", help="dataset.yaml (or its folder)")
     p.add_argument("--split", default="val", choices=("train", "val", "test"))
     p.add_argument("--imgsz", type=int, help="input size (default: the checkpoint's)")
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--device", default="cpu")
     p.add_argument("--workers", type=int, default=0)
+    p.add_argument("--threads", type=int, help="CPU threads of the runtime")
+    p.add_argument("--dtype", choices=("fp32", "bf16", "fp16"), default=None,
+                   help="evaluate a checkpoint as `yolopc predict --dtype` runs it (fused, in "
+                        "this compute type); default: the training-time evaluation in fp32")
     p.add_argument("--conf", type=float, default=0.001)
     p.add_argument("--iou", type=float, default=0.65)
     p.add_argument("--gt", type=Path, help="COCO keypoints ground truth (with --predictions)")
@@ -278,11 +283,23 @@ def run_val(args: argparse.Namespace) -> int:
     else:
         if not (args.weights and args.data):
             raise ValueError("give --weights and --data (or --gt and --predictions)")
-        from yolopc.api import YOLOPC
+        if args.threads:
+            import torch
 
-        model = YOLOPC.load(args.weights)
-        metrics = model.val(args.data, args.split, args.imgsz, args.batch, args.device,
-                            args.workers, args.conf, args.iou, progress=not args.json)
+            torch.set_num_threads(args.threads)
+        if args.weights.suffix.lower() == ".onnx" or args.dtype:
+            from yolopc.engine.evaluate import evaluate_deployed
+
+            metrics = evaluate_deployed(args.weights, args.data, args.split, args.imgsz,
+                                        args.batch, args.device, args.workers, args.conf,
+                                        args.iou, threads=args.threads,
+                                        dtype=args.dtype or "fp32", progress=not args.json)
+        else:
+            from yolopc.api import YOLOPC
+
+            model = YOLOPC.load(args.weights)
+            metrics = model.val(args.data, args.split, args.imgsz, args.batch, args.device,
+                                args.workers, args.conf, args.iou, progress=not args.json)
     from yolopc.config import numbered_folder
 
     folder = numbered_folder(args.project, args.name)

@@ -27,6 +27,7 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="cpu", help="cpu, cuda or 0 (torch backend)")
     p.add_argument("--threads", type=int, help="CPU threads of the runtime")
     p.add_argument("--backend", choices=("torch", "onnx"), help="default: from the file suffix")
+    _add_dtype(p)
     p.add_argument("--save-json", action="store_true", help="a JSON per image (.jsonl per video)")
     p.add_argument("--save-img", action="store_true", help="annotated images")
     p.add_argument("--save-labelme", action="store_true",
@@ -39,6 +40,21 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_predict)
 
 
+def _add_dtype(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--dtype", choices=("auto", "fp32", "bf16", "fp16"), default="auto",
+                   help="torch backend compute type; auto (default): bf16 on a CPU with AVX-512 "
+                        "BF16 or AMX and fp16 on a GPU, only where timed faster than fp32")
+    p.add_argument("--half", dest="dtype", action="store_const", const="half",
+                   help="the device's half type: bf16 on a CPU, fp16 on a GPU")
+
+
+def resolve_dtype(dtype: str, device: str) -> str:
+    """``half`` -> ``fp16`` on a GPU and ``bf16`` on the CPU; other names unchanged."""
+    if dtype != "half":
+        return dtype
+    return "bf16" if device == "cpu" else "fp16"
+
+
 def run_predict(args: argparse.Namespace) -> int:
     from yolopc.config import numbered_folder
     from yolopc.inference.predictor import Predictor, load_backend, read_camera
@@ -49,7 +65,11 @@ def run_predict(args: argparse.Namespace) -> int:
     if (args.depth is None) != (args.camera is None):
         raise ValueError("--depth and --camera go together")
     camera = read_camera(args.camera) if args.camera else None
-    backend = load_backend(args.weights, args.backend or "auto", args.device, args.threads)
+    backend = load_backend(args.weights, args.backend or "auto", args.device, args.threads,
+                           resolve_dtype(args.dtype, args.device))
+    if not args.quiet and getattr(backend, "dtype_timings", None):
+        timings = ", ".join(f"{k} {v:.1f} ms" for k, v in backend.dtype_timings.items())
+        print(f"dtype auto: {backend.dtype} ({timings} per {backend.imgsz} px image)")
     if args.imgsz and args.imgsz != backend.imgsz:
         if not backend.dynamic:
             raise ValueError(f"{args.weights}: a static ONNX model runs at {backend.imgsz} px "
@@ -102,16 +122,38 @@ def add_export(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dynamic", action="store_true", help="dynamic batch and image size")
     p.add_argument("--opset", type=int, default=17)
     p.add_argument("--out", type=Path, help="output file (default: WEIGHTS with .onnx)")
+    p.add_argument("--int8", action="store_true",
+                   help="also write an int8 model (NAME.int8.onnx), calibrated on --data")
+    p.add_argument("--data", help="dataset.yaml (or its folder) for the int8 calibration images")
+    p.add_argument("--calib-images", type=int, default=64,
+                   help="calibration images, spread over the split (default 64)")
+    p.add_argument("--calib-split", default="train", choices=("train", "val", "test"),
+                   help="split of --data to calibrate on (default train)")
+    p.add_argument("--calib-method", default="percentile",
+                   choices=("percentile", "minmax", "entropy"),
+                   help="activation ranges from the calibration images (default percentile)")
     p.set_defaults(func=run_export)
 
 
 def run_export(args: argparse.Namespace) -> int:
     from yolopc.api import YOLOPC
 
+    if args.int8 and not args.data:
+        raise ValueError("--int8 needs --data: a dataset whose images calibrate the int8 ranges")
+    if args.data and not args.int8:
+        raise ValueError("--data is for the int8 calibration; add --int8")
     model = YOLOPC.load(args.weights)
     path = model.export(args.format, args.out, args.imgsz, dynamic=args.dynamic,
                         opset=args.opset)
     print(f"wrote {path} ({path.stat().st_size / 2**20:.1f} MiB)")
+    if args.int8:
+        from yolopc.export.quantize import quantize_onnx
+
+        quantized = quantize_onnx(path, args.data, images=args.calib_images,
+                                  split=args.calib_split, method=args.calib_method)
+        print(f"wrote {quantized} ({quantized.stat().st_size / 2**20:.1f} MiB, int8, "
+              f"{args.calib_images} calibration images from {args.calib_split}); its accuracy: "
+              f"yolopc val --weights {quantized} --data {args.data} --split test")
     return 0
 
 
@@ -126,6 +168,7 @@ def add_serve(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--backend", choices=("torch", "onnx"), help="default: from the file suffix")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, help="CPU threads of the runtime")
+    _add_dtype(p)
     p.add_argument("--conf", type=float, default=0.25, help="default shoot confidence")
     p.add_argument("--kpt-conf", type=float, default=0.5, help="default keypoint confidence")
     p.add_argument("--max-bytes", type=int, default=20 * 2**20,
@@ -143,7 +186,8 @@ def run_serve(args: argparse.Namespace) -> int:
                          f"'yolopc[serve]' ({error})") from None
     from yolopc.inference.predictor import load_backend
 
-    backend = load_backend(args.weights, args.backend or "auto", args.device, args.threads)
+    backend = load_backend(args.weights, args.backend or "auto", args.device, args.threads,
+                           resolve_dtype(args.dtype, args.device))
     app = create_app(backend, conf=args.conf, kpt_conf=args.kpt_conf, max_bytes=args.max_bytes,
                      model_name=str(args.weights))
     uvicorn.run(app, host=args.host, port=args.port, log_level="info")

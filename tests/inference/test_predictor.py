@@ -144,3 +144,60 @@ def test_depth_maps_and_camera_give_3d_in_the_json(tmp_path):
     cv2.imwrite(str(small / "tea_00000_depth.png"), np.ones((10, 10), np.uint16))
     with pytest.raises(ValueError, match="10x10 but its image is 160x120"):
         Predictor(WhiteSquareBackend(128))(image, depth=small, camera=camera)
+
+
+@pytest.fixture(scope="module")
+def nano():
+    import torch
+
+    from yolopc.models.yolo_pose import YOLOPose, preset
+
+    torch.manual_seed(0)
+    return YOLOPose(preset("yolo-pc-n")).eval()
+
+
+def test_bf16_backend_keeps_float32_decoding_and_agrees_with_fp32(nano):
+    import torch
+
+    from yolopc.inference.predictor import TorchBackend
+
+    fp32 = TorchBackend(nano, 128, dtype="fp32")
+    bf16 = TorchBackend(nano, 128, dtype="bf16")
+    weights = [p.dtype for p in bf16.network.parameters()]
+    assert set(weights) == {torch.bfloat16}
+    assert bf16.network.model.anchors.dtype == torch.float32
+    torch.testing.assert_close(bf16.network.model.anchors, fp32.network.model.anchors)
+    images = np.random.default_rng(0).random((2, 3, 128, 128), np.float32)
+    a, b = fp32(images), bf16(images)
+    assert a.shape == b.shape and b.dtype == np.float32
+    # bf16 keeps 8 bits of mantissa (measured here: objectness within 1e-4, confident boxes
+    # within 0.003 px at the median): far inside these bounds, far from a wrong decode
+    assert np.abs(a[..., 4] - b[..., 4]).max() < 0.01
+    confident = a[..., 4] > np.quantile(a[..., 4], 0.9)
+    assert np.median(np.abs(a[..., :4] - b[..., :4])[confident]) < 0.5
+
+
+def test_auto_dtype_keeps_fp32_unless_the_half_type_is_timed_faster(nano, monkeypatch):
+    from yolopc.inference.predictor import TorchBackend
+
+    monkeypatch.setattr(TorchBackend, "native_half", lambda self: None)
+    assert TorchBackend(nano, 64, dtype="auto").dtype == "fp32"
+    monkeypatch.setattr(TorchBackend, "native_half", lambda self: "bf16")
+    backend = TorchBackend(nano, 64, dtype="auto")
+    timings = backend.dtype_timings
+    assert set(timings) == {"fp32", "bf16"}
+    faster = timings["bf16"] < 0.9 * timings["fp32"]
+    assert backend.dtype == ("bf16" if faster else "fp32")
+
+
+def test_unsupported_dtypes_are_refused_with_a_reason(nano, tmp_path):
+    from yolopc.inference.predictor import TorchBackend, load_backend
+
+    with pytest.raises(ValueError, match="GPU"):
+        TorchBackend(nano, 64, dtype="fp16")
+    with pytest.raises(ValueError, match="unknown dtype"):
+        TorchBackend(nano, 64, dtype="int4")
+    onnx_file = tmp_path / "m.onnx"
+    onnx_file.write_bytes(b"")
+    with pytest.raises(ValueError, match="precision it was exported in"):
+        load_backend(onnx_file, dtype="bf16")

@@ -7,7 +7,7 @@ occlusion attributes); where a dataset has no COCO file, against its YOLO labels
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +58,33 @@ def coco_ground_truth(dataset: Any) -> dict[str, Any] | None:
             .values()}
 
 
+def split_decoded(predictions: torch.Tensor, num_classes: int) -> dict[str, torch.Tensor]:
+    """Rows of an exported model -> :meth:`PoseCodec.decode`'s dict.
+
+    predictions: (B, N, 5 + C + 3K): xyxy pixels, objectness, C class scores, K x (x, y, conf),
+    as :class:`~yolopc.export.onnx.DecodedOutput` lays them out.
+    """
+    tail = predictions.shape[-1] - 5 - num_classes
+    if tail < 0 or tail % 3:
+        raise ValueError(f"predictions with {predictions.shape[-1]} values per row do not fit "
+                         f"5 + {num_classes} classes + 3 x keypoints")
+    return {"boxes": predictions[..., :4], "objectness": predictions[..., 4],
+            "class_scores": predictions[..., 5:5 + num_classes],
+            "keypoints": predictions[..., 5 + num_classes:].unflatten(-1, (tail // 3, 3))}
+
+
+def _detect(loader: torch.utils.data.DataLoader, forward: Callable[[torch.Tensor], dict],
+            conf: float, iou: float, max_det: int, progress: bool):
+    """``(batch, detections in original pixels)`` per batch; ``forward`` maps the loader's
+    images (B, 3, S, S) to decoded predictions (see :func:`split_decoded`)."""
+    for batch in progress_bar(loader, desc="evaluating", unit="batch", enabled=progress,
+                              dynamic_ncols=True):
+        detections = postprocess(forward(batch["images"]), conf, iou, max_det)
+        mapped = [scale_to_original(d.to("cpu"), rp.ratio, rp.pad)
+                  for d, rp in zip(detections, batch["ratio_pads"])]
+        yield batch, mapped
+
+
 @torch.no_grad()
 def predict_batches(model: nn.Module, loader: torch.utils.data.DataLoader,
                     device: torch.device, conf: float = 0.001, iou: float = 0.65,
@@ -65,15 +92,26 @@ def predict_batches(model: nn.Module, loader: torch.utils.data.DataLoader,
     """Yield ``(batch, detections in original pixels per image)`` for every batch."""
     model.eval()
     codec = PoseCodec(model.strides.tolist(), model.anchors)
-    for batch in progress_bar(loader, desc="evaluating", unit="batch", enabled=progress,
-                      dynamic_ncols=True):
-        images = batch["images"].to(device)
+
+    def forward(images: torch.Tensor) -> dict[str, torch.Tensor]:
         with autocast_for(device, bf16, amp=True):
-            raw = model(images)
-        detections = postprocess(codec.decode([r.float() for r in raw]), conf, iou, max_det)
-        mapped = [scale_to_original(d.to("cpu"), rp.ratio, rp.pad)
-                  for d, rp in zip(detections, batch["ratio_pads"])]
-        yield batch, mapped
+            raw = model(images.to(device))
+        return codec.decode([r.float() for r in raw])
+
+    yield from _detect(loader, forward, conf, iou, max_det, progress)
+
+
+def _score(batches, ground_truth: dict[str, Any] | None, sigmas: Sequence[float],
+           max_det: int) -> dict[str, Any]:
+    evaluator = Evaluator(sigmas=sigmas, max_detections=max_det)
+    for batch, detections in batches:
+        for b, dets in enumerate(detections):
+            name = Path(batch["paths"][b]).name
+            coco = ground_truth.get(name) if ground_truth is not None else None
+            gt = coco.shoots if coco is not None else _loader_ground_truth(batch, b)
+            lighting = coco.lighting if coco is not None else None
+            evaluator.update(gt, _predictions(dets), image_id=name, lighting=lighting)
+    return evaluator.compute()
 
 
 def evaluate(model: nn.Module, loader: torch.utils.data.DataLoader, device: torch.device,
@@ -82,14 +120,54 @@ def evaluate(model: nn.Module, loader: torch.utils.data.DataLoader, device: torc
              progress: bool = True) -> dict[str, Any]:
     """Box and pose metrics of ``model`` on the loader's split (a validation loader: no
     augmentation, so that every sample carries its ``ratio_pad``)."""
-    ground_truth = coco_ground_truth(loader.dataset)
-    evaluator = Evaluator(sigmas=sigmas, max_detections=max_det)
-    for batch, detections in predict_batches(model, loader, device, conf, iou, max_det, bf16,
-                                             progress):
-        for b, dets in enumerate(detections):
-            name = Path(batch["paths"][b]).name
-            coco = ground_truth.get(name) if ground_truth is not None else None
-            gt = coco.shoots if coco is not None else _loader_ground_truth(batch, b)
-            lighting = coco.lighting if coco is not None else None
-            evaluator.update(gt, _predictions(dets), image_id=name, lighting=lighting)
-    return evaluator.compute()
+    batches = predict_batches(model, loader, device, conf, iou, max_det, bf16, progress)
+    return _score(batches, coco_ground_truth(loader.dataset), sigmas, max_det)
+
+
+def evaluate_backend(backend: Callable[[np.ndarray], np.ndarray],
+                     loader: torch.utils.data.DataLoader, conf: float = 0.001,
+                     iou: float = 0.65, max_det: int = 300,
+                     sigmas: Sequence[float] = schema.DEFAULT_EVAL_OKS_SIGMAS,
+                     progress: bool = True) -> dict[str, Any]:
+    """The metrics of :func:`evaluate` for a deployment backend: an exported ONNX model
+    (:class:`~yolopc.inference.onnx_runtime.OnnxPoseModel`, float or int8) or a
+    :class:`~yolopc.inference.predictor.TorchBackend` in any dtype.
+
+    backend: images (B, 3, S, S) float32 0-1 numpy -> (B, N, 5 + C + 3K) decoded rows; its
+    ``num_classes`` attribute (default: the schema's) splits the rows.
+    """
+    num_classes = int(getattr(backend, "num_classes", schema.NUM_CLASSES))
+
+    def forward(images: torch.Tensor) -> dict[str, torch.Tensor]:
+        rows = torch.from_numpy(np.asarray(backend(images.numpy()), dtype=np.float32))
+        return split_decoded(rows, num_classes)
+
+    batches = _detect(loader, forward, conf, iou, max_det, progress)
+    return _score(batches, coco_ground_truth(loader.dataset), sigmas, max_det)
+
+
+def evaluate_deployed(weights: str | Path, data: str | Path, split: str = "val",
+                      imgsz: int | None = None, batch: int = 16, device: str = "cpu",
+                      workers: int = 0, conf: float = 0.001, iou: float = 0.65,
+                      max_det: int = 300, threads: int | None = None, dtype: str = "fp32",
+                      progress: bool = True) -> dict[str, Any]:
+    """The metrics of a model as deployment runs it: an exported ``.onnx`` (float or int8)
+    through ONNX Runtime, or a checkpoint through the fused torch backend in ``dtype``.
+
+    imgsz: the input size; a static ONNX model runs only at its own (None: the model's).
+    """
+    from yolopc.data.dataset import TeaShootDataset, build_dataloader
+    from yolopc.inference.predictor import load_backend
+
+    backend = load_backend(weights, "auto", device, threads, dtype)
+    if imgsz and imgsz != backend.imgsz:
+        if not backend.dynamic:
+            raise ValueError(f"{weights}: a static ONNX model runs at {backend.imgsz} px only; "
+                             "export it with --dynamic or drop --imgsz")
+        if imgsz % 64:
+            raise ValueError(f"imgsz {imgsz}: must be a multiple of 64 (the largest stride)")
+        backend.imgsz = imgsz
+    dataset = TeaShootDataset(data, split, backend.imgsz)
+    loader = build_dataloader(dataset, batch, workers=workers)
+    return evaluate_backend(backend, loader, conf, iou, max_det,
+                            dataset.info.eval_oks_sigmas, progress)

@@ -46,20 +46,24 @@ class DecodedOutput(nn.Module):
 
     Per prediction: xyxy box pixels (4), objectness (1), class scores (C), then K x (x px, y px,
     conf), i.e. the concatenation of :meth:`PoseCodec.decode`'s boxes, objectness, class scores
-    and flattened keypoints. The anchors are read from the model's buffer at every call.
+    and flattened keypoints. The anchors are read from the model's buffer at every call; decoding
+    runs in float32 whatever the network's dtype.
     """
 
     def __init__(self, model: YOLOPose) -> None:
         super().__init__()
         self.model = model
-        self.strides = tuple(float(s) for s in model.strides.tolist())  # fixed: (8, 16, 32, 64)
+        self.strides = tuple(float(s) for s in model.strides.tolist())  # fixed, e.g. (8, 16, 32)
         self.num_classes = model.config.num_classes
         self.num_keypoints = model.config.num_keypoints
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """images: (B, 3, H, W) in 0-1, H and W multiples of 64 -> (B, N, 5 + C + 3K)."""
-        codec = PoseCodec(self.strides, self.model.anchors, self.num_classes, self.num_keypoints)
-        out = codec.decode(self.model(images))
+        anchors = self.model.anchors
+        anchors = anchors if anchors.dtype == torch.float32 else anchors.float()
+        codec = PoseCodec(self.strides, anchors, self.num_classes, self.num_keypoints)
+        raw = [r if r.dtype == torch.float32 else r.float() for r in self.model(images)]
+        out = codec.decode(raw)  # pixels in float32 whatever the network's dtype
         return torch.cat(
             (
                 out["boxes"],
@@ -86,6 +90,7 @@ def onnx_metadata(model: YOLOPose, imgsz: int, dynamic: bool, batch: int = 1) ->
         "batch": str(int(batch)),
         "output_layout": output_layout(config.num_classes, config.num_keypoints),
         "preset": config.name,
+        "precision": "fp32",
         "model_config": json.dumps(config.to_dict()),
     }
 

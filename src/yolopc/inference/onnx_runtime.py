@@ -91,6 +91,10 @@ class OnnxPoseModel:
         return list(self.metadata["keypoint_names"])
 
     @property
+    def num_classes(self) -> int:
+        return len(self.metadata["class_names"])
+
+    @property
     def num_outputs(self) -> int:
         """Values per prediction row: 5 + C + 3K."""
         return 5 + len(self.class_names) + 3 * len(self.keypoint_names)

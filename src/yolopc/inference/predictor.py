@@ -40,12 +40,25 @@ class Backend(Protocol):
     def __call__(self, images: np.ndarray) -> np.ndarray: ...
 
 
+DTYPES = ("auto", "fp32", "bf16", "fp16")
+"""Compute dtypes of the torch backend; ``auto`` times the candidates once and keeps the fastest."""
+
+
 class TorchBackend:
-    """A yolopc network in eval mode, fused (implicit layers and BatchNorm folded)."""
+    """A yolopc network in eval mode, fused (implicit layers and BatchNorm folded).
+
+    dtype: ``fp32``; ``bf16`` (CPUs with AVX-512 BF16 or AMX, and GPUs); ``fp16`` (GPUs); or
+    ``auto``: fp32 and the half type the device runs natively (bf16 on such a CPU, fp16 on a
+    GPU) each run a few images at ``imgsz`` and the faster is kept, the half type only when it
+    is at least 10% faster. The choice and its timings are in ``dtype`` and ``dtype_timings``
+    (milliseconds per image). The network runs in that dtype; decoding (boxes and keypoints in
+    pixels) and the output always stay float32, and so do the anchors.
+    """
 
     dynamic = True  # any multiple of 64 works
 
-    def __init__(self, model: Any, imgsz: int, device: str = "cpu", fuse: bool = True) -> None:
+    def __init__(self, model: Any, imgsz: int, device: str = "cpu", fuse: bool = True,
+                 dtype: str = "fp32") -> None:
         import copy
 
         import torch
@@ -53,29 +66,89 @@ class TorchBackend:
         from yolopc.engine.fit import select_device
         from yolopc.export.onnx import DecodedOutput
 
+        if dtype not in DTYPES:
+            raise ValueError(f"unknown dtype {dtype!r}; choose one of {', '.join(DTYPES)}")
+        self._torch = torch
         self.device = select_device(device)
         network = copy.deepcopy(model).float().eval()
         if fuse:
             network.fuse()
-        self.network = DecodedOutput(network).to(self.device).eval()
+        self._float = DecodedOutput(network).to(self.device).eval()
         self.imgsz = imgsz
-        self._torch = torch
+        self.num_classes = int(network.config.num_classes)
+        self.dtype_timings: dict[str, float] = {}
+        if dtype == "auto":
+            dtype = self._fastest_dtype()
+        self.dtype = dtype
+        self.network = self._in_dtype(dtype)
+
+    def _in_dtype(self, dtype: str) -> Any:
+        """The decoded network with its weights in ``dtype`` (anchors kept float32)."""
+        if dtype == "fp32":
+            return self._float
+        torch = self._torch
+        if dtype == "fp16" and self.device.type == "cpu":
+            raise ValueError("fp16 runs on a GPU; on a CPU use bf16")
+        import copy
+
+        half = copy.deepcopy(self._float).to(torch.bfloat16 if dtype == "bf16" else torch.float16)
+        half.model.anchors = self._float.model.anchors.clone()
+        return half
+
+    def native_half(self) -> str | None:
+        """The half dtype this device computes natively: fp16 on a GPU, bf16 on a CPU with
+        AVX-512 BF16 or AMX (through oneDNN), else None."""
+        if self.device.type == "cuda":
+            return "fp16"
+        try:
+            supported = bool(self._torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        except (AttributeError, RuntimeError):
+            supported = False
+        return "bf16" if supported else None
+
+    def _fastest_dtype(self, runs: int = 3) -> str:
+        import time
+
+        half = self.native_half()
+        if half is None:
+            return "fp32"
+        images = np.random.default_rng(0).random((1, 3, self.imgsz, self.imgsz), np.float32)
+        for dtype in ("fp32", half):
+            self.network, self.dtype = self._in_dtype(dtype), dtype
+            self(images)  # warm-up: oneDNN builds its kernels on the first call
+            times = []
+            for _ in range(runs):
+                start = time.perf_counter()
+                self(images)
+                times.append((time.perf_counter() - start) * 1000)
+            self.dtype_timings[dtype] = sorted(times)[runs // 2]
+        return half if self.dtype_timings[half] < 0.9 * self.dtype_timings["fp32"] else "fp32"
 
     def __call__(self, images: np.ndarray) -> np.ndarray:
-        with self._torch.inference_mode():
-            batch = self._torch.from_numpy(np.ascontiguousarray(images)).to(self.device)
+        """images (B, 3, S, S) float32 0-1 -> decoded predictions (B, N, 5 + C + 3K) float32."""
+        torch = self._torch
+        dtype = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}[self.dtype]
+        with torch.inference_mode():
+            batch = torch.from_numpy(np.ascontiguousarray(images)).to(self.device, dtype)
             return self.network(batch).float().cpu().numpy()
 
 
 def load_backend(weights: str | Path, backend: str = "auto", device: str = "cpu",
-                 threads: int | None = None) -> Backend:
+                 threads: int | None = None, dtype: str = "fp32") -> Backend:
     """A backend for ``weights``: ``torch`` for a checkpoint (``.pt``), ``onnx`` for an
-    exported model. With ``backend="onnx"`` and a ``.pt``, the ``.onnx`` beside it is used."""
+    exported model (float or int8). With ``backend="onnx"`` and a ``.pt``, the ``.onnx`` beside
+    it is used. ``dtype`` is the torch backend's (see :class:`TorchBackend`); an ONNX model
+    runs in the precision it was exported in."""
     weights = Path(weights)
     if backend == "auto":
         backend = "onnx" if weights.suffix.lower() == ".onnx" else "torch"
     if backend == "onnx":
         from yolopc.inference.onnx_runtime import OnnxPoseModel
+
+        if dtype not in ("auto", "fp32"):
+            raise ValueError(f"dtype {dtype}: an ONNX model runs in the precision it was exported "
+                             "in (float, or int8 from `yolopc export --int8`); dtype is for the "
+                             "torch backend")
 
         onnx_path = weights if weights.suffix.lower() == ".onnx" else weights.with_suffix(".onnx")
         if not onnx_path.is_file():
@@ -94,7 +167,7 @@ def load_backend(weights: str | Path, backend: str = "auto", device: str = "cpu"
 
         torch.set_num_threads(threads)
     loaded = YOLOPC.load(weights)
-    return TorchBackend(loaded.model, loaded.imgsz, device)
+    return TorchBackend(loaded.model, loaded.imgsz, device, dtype=dtype)
 
 
 def letterbox_image(image: np.ndarray, imgsz: int) -> tuple[np.ndarray, tuple, tuple]:

@@ -1,0 +1,193 @@
+"""Static int8 quantisation of an exported yolopc ONNX model with ONNX Runtime's tools.
+
+    >>> quantize_onnx("best.onnx", "data/dataset.yaml")   # writes best.int8.onnx
+    PosixPath('best.int8.onnx')
+
+Calibration images come from a split of a converted dataset, letterboxed exactly as the
+predictor does it (``TeaShootDataset`` without augmentation). The network's convolutions,
+activations, concatenations and pooling become int8 (QDQ format: per-channel int8 weights,
+uint8 activations, ranges from the calibration images, by default their 99.99th percentile).
+Three parts stay float32, where 8 bits of one range per tensor cannot hold what they compute:
+
+- the decoding at the end (grid offsets, anchors, pixels), so boxes and keypoints keep their
+  pixel precision;
+- the head's last convolutions, whose one output mixes box, objectness, class and keypoint
+  logits of very different ranges (quantised, the keypoints lost 5 APK points on our set);
+- the DSConv sampling arithmetic (snake coordinates, gathers and interpolation): only the
+  snake's convolutions are quantised.
+
+The output layout and metadata are those of the float model, with ``precision`` and
+``quantization`` added.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from onnxruntime.quantization import CalibrationDataReader
+
+CALIBRATION_IMAGES = 64
+"""Default number of calibration images."""
+NETWORK_PREFIX = "/model/"
+"""Node names of the network inside :class:`~yolopc.export.onnx.DecodedOutput`; the others
+(the decoding) are left in float32."""
+CALIBRATION_METHODS = ("percentile", "minmax", "entropy")
+
+
+def quantized_nodes(nodes: list[Any]) -> list[str]:
+    """Names of the ONNX nodes to quantise (see the module docstring for those left float).
+
+    nodes: the graph's ``NodeProto`` list; names are the exporter's module paths, e.g.
+    ``/model/backbone/stages.2/stages.2.1/chain.0/snake_x/Gather`` (sampling, float) and
+    ``/model/head/kpt.0/kpt.0.1/conv/Conv`` (a Conv block of the head, quantised).
+    """
+    chosen = []
+    for node in nodes:
+        name = node.name
+        if not name.startswith(NETWORK_PREFIX):
+            continue  # the decoding
+        if "/snake_" in name:
+            inside = name.split("/snake_", 1)[1].split("/", 1)[-1]  # path below snake_x/
+            if node.op_type != "Conv" and "/" not in inside:
+                continue  # the snake's own sampling arithmetic
+        if name.startswith(NETWORK_PREFIX + "head/") and not (
+            "/conv/Conv" in name or "/act/" in name
+        ):
+            continue  # the head's output convolutions and reshapes
+        chosen.append(name)
+    return chosen
+
+
+def int8_path(float_path: str | Path) -> Path:
+    """``best.onnx`` -> ``best.int8.onnx`` (beside it)."""
+    float_path = Path(float_path)
+    return float_path.with_name(f"{float_path.stem}.int8.onnx")
+
+
+def calibration_indices(count: int, available: int) -> list[int]:
+    """``count`` image indices spread evenly over ``available`` images (all if fewer)."""
+    if count < 1:
+        raise ValueError(f"calibration needs at least one image, got {count}")
+    if available <= count:
+        return list(range(available))
+    return [int(i) for i in np.linspace(0, available - 1, count).round()]
+
+
+class _Calibration(CalibrationDataReader):
+    """ONNX Runtime's ``CalibrationDataReader``: batches of letterboxed images of one split."""
+
+    def __init__(self, dataset: Any, indices: list[int], batch: int, input_name: str) -> None:
+        self.dataset, self.indices, self.batch = dataset, indices, batch
+        self.input_name = input_name
+        self.position = 0
+
+    def get_next(self) -> dict[str, np.ndarray] | None:
+        if self.position >= len(self.indices):
+            return None
+        chosen = self.indices[self.position : self.position + self.batch]
+        self.position += self.batch
+        images = [self.dataset[i]["image"].numpy() for i in chosen]
+        while len(images) < self.batch:  # a static batch larger than the last chunk
+            images.append(np.zeros_like(images[0]))
+        return {self.input_name: np.stack(images).astype(np.float32)}
+
+    def rewind(self) -> None:
+        self.position = 0
+
+
+def quantize_onnx(
+    float_path: str | Path,
+    data: str | Path,
+    out: str | Path | None = None,
+    images: int = CALIBRATION_IMAGES,
+    split: str = "train",
+    method: str = "percentile",
+) -> Path:
+    """Write an int8 copy of the yolopc ONNX file ``float_path``, calibrated on ``data``.
+
+    Args:
+        float_path: a float model written by :func:`yolopc.export.onnx.export_onnx`.
+        data: the dataset (``dataset.yaml`` or its folder) whose ``split`` gives calibration
+            images, at the model's input size.
+        out: the file to write; default :func:`int8_path` of ``float_path``.
+        images: how many calibration images, spread evenly over the split.
+        split: the split to calibrate on (``train`` by default: never the test split you
+            then judge the model on).
+        method: how activation ranges are read from the calibration images: ``percentile``
+            (99.99th, the default: on our set box AP50 0.449 against 0.296 for ``minmax``,
+            float 0.492), ``minmax`` or ``entropy``.
+
+    Returns:
+        ``out`` as a Path, written atomically.
+
+    Raises:
+        ValueError: naming the file, when it is not a yolopc export; or the dataset and split,
+            when they hold no images.
+    """
+    import onnx
+    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    from yolopc.data.dataset import TeaShootDataset
+    from yolopc.inference.onnx_runtime import OnnxPoseModel
+
+    if method not in CALIBRATION_METHODS:
+        raise ValueError(f"unknown calibration method {method!r}; choose one of "
+                         f"{', '.join(CALIBRATION_METHODS)}")
+    float_path = Path(float_path)
+    model = OnnxPoseModel(float_path)  # checks the file and its metadata
+    if model.metadata.get("precision", "fp32") != "fp32":
+        raise ValueError(f"{float_path}: already quantised ({model.metadata['precision']}); "
+                         "quantise the float export")
+    out = Path(out) if out is not None else int8_path(float_path)
+    dataset = TeaShootDataset(data, split, model.imgsz)
+    indices = calibration_indices(images, len(dataset))
+    reader = _Calibration(dataset, indices, model.batch or 1, model.input_name)
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=".quantize-") as tmp:
+        prepared = Path(tmp) / "prepared.onnx"
+        quant_pre_process(str(float_path), str(prepared), skip_symbolic_shape=True)
+        graph = onnx.load(str(prepared), load_external_data=False).graph
+        network = quantized_nodes(list(graph.node))
+        if not network:
+            raise ValueError(f"{float_path}: no network nodes named {NETWORK_PREFIX}...; export "
+                             "it with `yolopc export`")
+        quantized = Path(tmp) / "quantized.onnx"
+        quantize_static(
+            str(prepared), str(quantized), reader, quant_format=QuantFormat.QDQ,
+            per_channel=True, activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+            calibrate_method={"percentile": CalibrationMethod.Percentile,
+                              "minmax": CalibrationMethod.MinMax,
+                              "entropy": CalibrationMethod.Entropy}[method],
+            nodes_to_quantize=network,
+            extra_options={"CalibPercentile": 99.99} if method == "percentile" else {},
+        )
+        proto = onnx.load(str(quantized))
+        _set_metadata(proto, {
+            "precision": "int8",
+            "quantization": json.dumps({
+                "tool": "onnxruntime.quantization.quantize_static", "format": "QDQ",
+                "weights": "int8 per channel", "activations": "uint8",
+                "calibration": method, "calibration_images": len(indices),
+                "calibration_split": split, "calibration_data": str(data),
+                "float_model": float_path.name}),
+        })
+        onnx.save(proto, str(quantized))
+        os.replace(quantized, out)
+    return out
+
+
+def _set_metadata(proto: Any, values: dict[str, str]) -> None:
+    """Set (or replace) ``metadata_props`` entries; drop the quantiser's working notes."""
+    keep = [(p.key, p.value) for p in proto.metadata_props
+            if p.key not in values and not p.key.startswith("onnx.")]
+    del proto.metadata_props[:]
+    for key, value in [*keep, *values.items()]:
+        entry = proto.metadata_props.add()
+        entry.key, entry.value = key, value

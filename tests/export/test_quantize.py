@@ -1,0 +1,90 @@
+"""Static int8 quantisation of an exported model with ONNX Runtime's tools."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+onnx = pytest.importorskip("onnx")
+pytest.importorskip("onnxruntime")
+
+from yolopc import YOLOPC  # noqa: E402
+from yolopc.cli import main  # noqa: E402
+from yolopc.data.synth import synthesize  # noqa: E402
+from yolopc.export.quantize import (  # noqa: E402
+    calibration_indices,
+    int8_path,
+    quantize_onnx,
+    quantized_nodes,
+)
+from yolopc.inference.onnx_runtime import OnnxPoseModel  # noqa: E402
+
+IMGSZ = 64
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """A float yolo-pc-n export at 64 px, its int8 copy, and the calibration dataset."""
+    root = tmp_path_factory.mktemp("quantize")
+    synthesize(root / "labelme", 4, seed=1, size=(160, 120))
+    assert main(["convert", str(root / "labelme"), str(root / "ds"), "--test-count", "0",
+                 "--val-ratio", "0"]) == 0
+    model = YOLOPC.from_preset("yolo-pc-n")
+    float_path = model.export(path=root / "m.onnx", imgsz=IMGSZ)
+    return float_path, quantize_onnx(float_path, root / "ds", images=3, method="minmax"), root
+
+
+def test_int8_model_sits_beside_the_float_one_with_its_metadata(exported):
+    float_path, int8_file, _ = exported
+    assert int8_file == int8_path(float_path) == float_path.with_name("m.int8.onnx")
+    assert int8_file.stat().st_size < 0.5 * float_path.stat().st_size  # int8 weights
+    float_model, int8_model = OnnxPoseModel(float_path), OnnxPoseModel(int8_file)
+    assert float_model.metadata["precision"] == "fp32"
+    assert int8_model.metadata["precision"] == "int8"
+    notes = json.loads(int8_model.metadata["quantization"])
+    assert notes["calibration_images"] == 3 and notes["calibration_split"] == "train"
+    for key in ("class_names", "keypoint_names", "anchors", "strides", "imgsz", "model_config"):
+        assert int8_model.metadata[key] == float_model.metadata[key]
+    images = np.random.default_rng(0).random((2, 3, IMGSZ, IMGSZ), np.float32)
+    assert int8_model(images).shape == float_model(images).shape
+
+
+def test_decoding_head_outputs_and_snake_sampling_stay_float(exported):
+    float_path, int8_file, _ = exported
+    graph = onnx.load(str(float_path)).graph
+    chosen = set(quantized_nodes(list(graph.node)))
+    names = {node.name: node.op_type for node in graph.node}
+    assert chosen and all(name.startswith("/model/") for name in chosen)
+    snake = [n for n in names if "/snake_x/" in n]
+    assert any(names[n] == "Conv" and n in chosen for n in snake)  # the snake's convolutions
+    assert not any(names[n] == "Gather" and n in chosen for n in snake)  # its sampling
+    assert not any(n.startswith("/model/head/det.") and n in chosen for n in names)
+    assert any(n.startswith("/model/head/kpt.") and "/conv/Conv" in n for n in chosen)
+    # in the int8 graph, every dequantised tensor is read inside the network: the decoding
+    # (and the head's output convolutions) read floats computed in float
+    quantized = onnx.load(str(int8_file)).graph
+    dequantized = {out for node in quantized.node if node.op_type == "DequantizeLinear"
+                   for out in node.output}
+    readers = [node for node in quantized.node if dequantized & set(node.input)]
+    assert readers and all(node.name.startswith("/model/") for node in readers)
+    float_weights = {init.name for init in quantized.initializer if init.data_type == 1}
+    output_convs = [node for node in quantized.node
+                    if node.op_type == "Conv" and node.name.startswith("/model/head/det.")]
+    assert output_convs and all(node.input[1] in float_weights for node in output_convs)
+
+
+def test_quantising_twice_or_with_a_bad_method_is_refused(exported):
+    float_path, int8_file, root = exported
+    with pytest.raises(ValueError, match="already quantised"):
+        quantize_onnx(int8_file, root / "ds", out=root / "again.onnx")
+    with pytest.raises(ValueError, match="calibration method"):
+        quantize_onnx(float_path, root / "ds", method="guess")
+
+
+def test_calibration_images_are_spread_over_the_split():
+    assert calibration_indices(3, 10) == [0, 4, 9]  # 0, 4.5 rounded to even, 9
+    assert calibration_indices(8, 5) == [0, 1, 2, 3, 4]
+    with pytest.raises(ValueError, match="at least one"):
+        calibration_indices(0, 5)

@@ -61,7 +61,9 @@ class TrainConfig:
     bf16: bool = False
     amp: bool = True
     # loss
-    box_weight: float = 0.05
+    box_weight: float = 0.5
+    """Gain of the box loss (YOLOv7-pose: 0.05; measured for ``yolo-pc-n``: 0.5 lifted test
+    box AP50 from 0.49 to 0.62 on the ladder's set, docs/learning.md R14)."""
     obj_weight: float = 0.7
     cls_weight: float = 0.3
     kpt_weight: float = 0.10
@@ -155,10 +157,10 @@ class TrainConfig:
 YOLOV7_RECIPE: dict[str, Any] = {
     "optimizer": "SGD", "lr0": 0.01, "lrf": 0.01, "momentum": 0.937, "schedule": "cosine",
     "warmup_bias_lr": 0.1, "nbs": 64, "close_mosaic": 0, "obj_target": "box",
-    "kpt_l1_weight": 0.0, "ema_tau": 2000.0, "anchor_bpr": 0.98,
+    "kpt_l1_weight": 0.0, "ema_tau": 2000.0, "anchor_bpr": 0.98, "box_weight": 0.05,
 }
 """YOLOv7-pose's recipe (its ``hyp.pose.yaml`` and ``train.py``) for what the yolopc defaults
-change; the loss gains, augmentation and schedule length are the same in both."""
+change; the other loss gains, augmentation and schedule length are the same in both."""
 
 RECIPES: dict[str, dict[str, Any]] = {
     "yolopc": {key: getattr(TrainConfig(), key) for key in YOLOV7_RECIPE},

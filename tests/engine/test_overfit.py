@@ -17,9 +17,11 @@ from yolopc.engine.fit import fit
 
 # 100 epochs of 2 steps (about 2.5 minutes on 2 cores). No augmentation: the point is to fit.
 # The L1 keypoint term gives the keypoints a signal where the wide OKS loss has flattened.
+# Every setting is spelled out (box_weight as when the seeds below were measured), so a change
+# of the training defaults does not move this test's margins unmeasured.
 SETTINGS = dict(model="yolo-pc-n", imgsz=256, batch=4, nbs=4, workers=0, epochs=100,
                 optimizer="AdamW", lr0=0.003, lrf=0.05, schedule="linear", warmup_epochs=0,
-                ema=False, kpt_l1_weight=1.0, val=False, mosaic=0.0, close_mosaic=0,
+                ema=False, kpt_l1_weight=1.0, box_weight=0.05, val=False, mosaic=0.0, close_mosaic=0,
                 translate=0.0, scale=0.0, fliplr=0.0, hsv_h=0.0, hsv_s=0.0, hsv_v=0.0, seed=0)
 
 

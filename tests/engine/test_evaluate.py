@@ -8,9 +8,7 @@ import pytest
 import torch
 
 from yolopc import schema
-from yolopc.cli import main
 from yolopc.data.dataset import TeaShootDataset, build_dataloader
-from yolopc.data.synth import synthesize
 from yolopc.engine.evaluate import evaluate_backend, split_decoded
 
 NC, K = schema.NUM_CLASSES, schema.NUM_KEYPOINTS
@@ -18,12 +16,8 @@ IMGSZ = 128
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    root = tmp_path_factory.mktemp("evaluate")
-    synthesize(root / "labelme", 5, seed=2, size=(200, 150))
-    assert main(["convert", str(root / "labelme"), str(root / "ds"), "--test-count", "0",
-                 "--val-ratio", "0"]) == 0
-    return root / "ds"
+def dataset(synthetic_dataset):
+    return synthetic_dataset
 
 
 class OracleBackend:

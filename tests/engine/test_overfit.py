@@ -21,8 +21,9 @@ from yolopc.engine.fit import fit
 # of the training defaults does not move this test's margins unmeasured.
 SETTINGS = dict(model="yolo-pc-n", imgsz=256, batch=4, nbs=4, workers=0, epochs=100,
                 optimizer="AdamW", lr0=0.003, lrf=0.05, schedule="linear", warmup_epochs=0,
-                ema=False, kpt_l1_weight=1.0, box_weight=0.05, val=False, mosaic=0.0, close_mosaic=0,
-                translate=0.0, scale=0.0, fliplr=0.0, hsv_h=0.0, hsv_s=0.0, hsv_v=0.0, seed=0)
+                ema=False, kpt_l1_weight=1.0, box_weight=0.05, val=False, mosaic=0.0,
+                close_mosaic=0, translate=0.0, scale=0.0, fliplr=0.0, hsv_h=0.0, hsv_s=0.0,
+                hsv_v=0.0, seed=0)
 
 
 def test_yolo_pc_n_overfits_eight_synthetic_images(tmp_path: Path):

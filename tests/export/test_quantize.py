@@ -6,15 +6,16 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
 onnx = pytest.importorskip("onnx")
 pytest.importorskip("onnxruntime")
 
 from yolopc import YOLOPC  # noqa: E402
-from yolopc.cli import main  # noqa: E402
-from yolopc.data.synth import synthesize  # noqa: E402
 from yolopc.export.quantize import (  # noqa: E402
+    _Calibration,
     calibration_indices,
+    chunk_size,
     int8_path,
     quantize_onnx,
     quantized_nodes,
@@ -25,15 +26,13 @@ IMGSZ = 64
 
 
 @pytest.fixture(scope="module")
-def exported(tmp_path_factory):
+def exported(tmp_path_factory, synthetic_dataset):
     """A float yolo-pc-n export at 64 px, its int8 copy, and the calibration dataset."""
     root = tmp_path_factory.mktemp("quantize")
-    synthesize(root / "labelme", 4, seed=1, size=(160, 120))
-    assert main(["convert", str(root / "labelme"), str(root / "ds"), "--test-count", "0",
-                 "--val-ratio", "0"]) == 0
     model = YOLOPC.from_preset("yolo-pc-n")
     float_path = model.export(path=root / "m.onnx", imgsz=IMGSZ)
-    return float_path, quantize_onnx(float_path, root / "ds", images=3, method="minmax"), root
+    int8_file = quantize_onnx(float_path, synthetic_dataset, images=3, method="minmax")
+    return float_path, int8_file, synthetic_dataset
 
 
 def test_int8_model_sits_beside_the_float_one_with_its_metadata(exported):
@@ -61,7 +60,8 @@ def test_decoding_head_outputs_and_snake_sampling_stay_float(exported):
     assert any(names[n] == "Conv" and n in chosen for n in snake)  # the snake's convolutions
     assert not any(names[n] == "Gather" and n in chosen for n in snake)  # its sampling
     assert not any(n.startswith("/model/head/det.") and n in chosen for n in names)
-    assert any(n.startswith("/model/head/kpt.") and "/conv/Conv" in n for n in chosen)
+    assert not any(n.startswith("/model/head/") for n in chosen)  # the head stays float
+    assert any(n.startswith("/model/neck/") and names[n] == "Conv" for n in chosen)
     # in the int8 graph, every dequantised tensor is read inside the network: the decoding
     # (and the head's output convolutions) read floats computed in float
     quantized = onnx.load(str(int8_file)).graph
@@ -78,9 +78,9 @@ def test_decoding_head_outputs_and_snake_sampling_stay_float(exported):
 def test_quantising_twice_or_with_a_bad_method_is_refused(exported):
     float_path, int8_file, root = exported
     with pytest.raises(ValueError, match="already quantised"):
-        quantize_onnx(int8_file, root / "ds", out=root / "again.onnx")
+        quantize_onnx(int8_file, root, out=int8_file.with_name("again.onnx"))
     with pytest.raises(ValueError, match="calibration method"):
-        quantize_onnx(float_path, root / "ds", method="guess")
+        quantize_onnx(float_path, root, method="guess")
 
 
 def test_calibration_images_are_spread_over_the_split():
@@ -88,3 +88,19 @@ def test_calibration_images_are_spread_over_the_split():
     assert calibration_indices(8, 5) == [0, 1, 2, 3, 4]
     with pytest.raises(ValueError, match="at least one"):
         calibration_indices(0, 5)
+
+
+def test_calibration_goes_in_equal_chunks_of_batches():
+    assert [chunk_size(n) for n in (64, 7, 11, 12, 1)] == [8, 7, 1, 6, 1]
+
+    class Images:
+        def __getitem__(self, i):
+            return {"image": torch.full((3, 2, 2), float(i))}
+
+    reader = _Calibration(Images(), [10, 11, 12, 13, 14], batch=2, input_name="images")
+    assert len(reader) == 3  # the last batch is padded with a zero image
+    reader.set_range(1, 3)
+    seen = []
+    while (batch := reader.get_next()) is not None:
+        seen.append(batch["images"][:, 0, 0, 0].tolist())
+    assert seen == [[12.0, 13.0], [14.0, 0.0]]

@@ -11,8 +11,10 @@ Three parts stay float32, where 8 bits of one range per tensor cannot hold what 
 
 - the decoding at the end (grid offsets, anchors, pixels), so boxes and keypoints keep their
   pixel precision;
-- the head's last convolutions, whose one output mixes box, objectness, class and keypoint
-  logits of very different ranges (quantised, the keypoints lost 5 APK points on our set);
+- the head (its keypoint towers and output convolutions, whose one output mixes box,
+  objectness, class and keypoint logits of very different ranges): a few small convolutions,
+  and quantised they cost the keypoints most (APK 25.3 instead of 30.8 on the ladder's test
+  split, float 34.1);
 - the DSConv sampling arithmetic (snake coordinates, gathers and interpolation): only the
   snake's convolutions are quantised.
 
@@ -43,8 +45,9 @@ def quantized_nodes(nodes: list[Any]) -> list[str]:
     """Names of the ONNX nodes to quantise (see the module docstring for those left float).
 
     nodes: the graph's ``NodeProto`` list; names are the exporter's module paths, e.g.
-    ``/model/backbone/stages.2/stages.2.1/chain.0/snake_x/Gather`` (sampling, float) and
-    ``/model/head/kpt.0/kpt.0.1/conv/Conv`` (a Conv block of the head, quantised).
+    ``/model/backbone/stages.2/stages.2.1/chain.0/snake_x/Gather`` (sampling, float),
+    ``/model/backbone/stages.2/stages.2.1/chain.0/snake_x/Conv_1`` (its weighing, int8) and
+    ``/model/head/kpt.0/kpt.0.1/conv/Conv`` (the head, float).
     """
     chosen = []
     for node in nodes:
@@ -55,10 +58,8 @@ def quantized_nodes(nodes: list[Any]) -> list[str]:
             inside = name.split("/snake_", 1)[1].split("/", 1)[-1]  # path below snake_x/
             if node.op_type != "Conv" and "/" not in inside:
                 continue  # the snake's own sampling arithmetic
-        if name.startswith(NETWORK_PREFIX + "head/") and not (
-            "/conv/Conv" in name or "/act/" in name
-        ):
-            continue  # the head's output convolutions and reshapes
+        if name.startswith(NETWORK_PREFIX + "head/"):
+            continue  # the head
         chosen.append(name)
     return chosen
 
@@ -78,26 +79,45 @@ def calibration_indices(count: int, available: int) -> list[int]:
     return [int(i) for i in np.linspace(0, available - 1, count).round()]
 
 
+CHUNK_BATCHES = 8
+"""Calibration batches per chunk: ONNX Runtime's histogram calibrators keep every activation
+of the images they are given (about 130 MB an image for ``yolo-pc-n`` at 320 px, four times
+that at 640), so the images go through in chunks whose histograms are merged."""
+
+
 class _Calibration(CalibrationDataReader):
-    """ONNX Runtime's ``CalibrationDataReader``: batches of letterboxed images of one split."""
+    """ONNX Runtime's ``CalibrationDataReader``: batches of letterboxed images of one split,
+    read in ranges of batches (``set_range``) so that calibration can go chunk by chunk."""
 
     def __init__(self, dataset: Any, indices: list[int], batch: int, input_name: str) -> None:
         self.dataset, self.indices, self.batch = dataset, indices, batch
         self.input_name = input_name
-        self.position = 0
+        self.set_range(0, len(self))
+
+    def __len__(self) -> int:
+        """The number of batches."""
+        return -(-len(self.indices) // self.batch)
+
+    def set_range(self, start_index: int, end_index: int) -> None:
+        """Read batches ``start_index`` to ``end_index`` (exclusive) next."""
+        self.position, self.end = start_index, min(end_index, len(self))
 
     def get_next(self) -> dict[str, np.ndarray] | None:
-        if self.position >= len(self.indices):
+        if self.position >= self.end:
             return None
-        chosen = self.indices[self.position : self.position + self.batch]
-        self.position += self.batch
+        start = self.position * self.batch
+        chosen = self.indices[start : start + self.batch]
+        self.position += 1
         images = [self.dataset[i]["image"].numpy() for i in chosen]
         while len(images) < self.batch:  # a static batch larger than the last chunk
             images.append(np.zeros_like(images[0]))
         return {self.input_name: np.stack(images).astype(np.float32)}
 
-    def rewind(self) -> None:
-        self.position = 0
+
+def chunk_size(batches: int, most: int = CHUNK_BATCHES) -> int:
+    """The largest divisor of ``batches`` up to ``most`` (ONNX Runtime's chunked calibration
+    needs chunks of equal size)."""
+    return max(d for d in range(1, min(batches, most) + 1) if batches % d == 0)
 
 
 def quantize_onnx(
@@ -119,8 +139,8 @@ def quantize_onnx(
         split: the split to calibrate on (``train`` by default: never the test split you
             then judge the model on).
         method: how activation ranges are read from the calibration images: ``percentile``
-            (99.99th, the default: on our set box AP50 0.449 against 0.296 for ``minmax``,
-            float 0.492), ``minmax`` or ``entropy``.
+            (99.99th, the default: on the ladder's test split box AP50 0.479 against 0.296 for
+            ``minmax``, float 0.492), ``minmax`` or ``entropy``.
 
     Returns:
         ``out`` as a Path, written atomically.
@@ -166,7 +186,8 @@ def quantize_onnx(
                               "minmax": CalibrationMethod.MinMax,
                               "entropy": CalibrationMethod.Entropy}[method],
             nodes_to_quantize=network,
-            extra_options={"CalibPercentile": 99.99} if method == "percentile" else {},
+            extra_options={"CalibStridedMinMax": chunk_size(len(reader)),
+                           **({"CalibPercentile": 99.99} if method == "percentile" else {})},
         )
         proto = onnx.load(str(quantized))
         _set_metadata(proto, {

@@ -356,7 +356,8 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--imgsz", type=int, default=320, help="network input (default 320)")
     p.add_argument("--batch", type=int, default=16, help="batch (default 16)")
     p.add_argument("--difficulty", choices=("easy", "normal", "hard"), default="normal")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--workers", type=int, default=-1,
+                   help="loader processes (default -1: none on 2 or fewer cores, else half)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run_demo)
 

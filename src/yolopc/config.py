@@ -27,7 +27,8 @@ class TrainConfig:
     imgsz: int = 640
     batch: int = 16
     device: str = "cpu"
-    workers: int = 2
+    workers: int = -1
+    """Loader processes; -1 (auto): none on 2 or fewer cores, else half the cores, at most 8."""
     seed: int = 0
     name: str = "exp"
     project: str = "runs/train"

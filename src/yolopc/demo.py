@@ -51,7 +51,7 @@ class DemoOptions:
     holdout: int = 4
     difficulty: str = "normal"
     seed: int = 0
-    workers: int = 2
+    workers: int = -1
     progress: bool = True
 
 

@@ -289,3 +289,10 @@ def test_unpack_sample_returns_bgr_image_and_shoots(data):
     rgb = image[..., ::-1].transpose(2, 0, 1) / 255
     np.testing.assert_allclose(rgb, sample["image"].numpy(), atol=0.5 / 255)
     np.testing.assert_allclose(shoots.keypoints, sample["keypoints"].numpy())
+
+
+def test_auto_workers_keep_small_machines_single_process(data, monkeypatch):
+    assert [dataset_module.auto_workers(n) for n in (1, 2, 3, 4, 16, 64)] == [0, 0, 1, 2, 8, 8]
+    monkeypatch.setattr(dataset_module, "auto_workers", lambda cores=None: 0)
+    loader = build_dataloader(TeaShootDataset(data, "train", 64), 2, workers=-1)
+    assert loader.num_workers == 0

@@ -97,9 +97,9 @@ def ours(work: Path, imgsz: int, threads: int, conf: float, weights: Path | None
     if not checkpoint.exists():
         model.save(checkpoint)
     onnx_path = model.export(path=work / f"{OURS}-{imgsz}.onnx", imgsz=imgsz)
-    backends = {f"{OURS} torch fp32": (TorchBackend(model.model, imgsz, dtype="fp32"),
-                                       checkpoint)}
-    if TorchBackend(model.model, 64).native_half() == "bf16":
+    fp32 = TorchBackend(model.model, imgsz, dtype="fp32")
+    backends = {f"{OURS} torch fp32": (fp32, checkpoint)}
+    if fp32.native_half() == "bf16":
         backends[f"{OURS} torch bf16"] = (TorchBackend(model.model, imgsz, dtype="bf16"),
                                           checkpoint)
     backends[f"{OURS} onnxruntime fp32"] = (OnnxPoseModel(onnx_path, threads=threads),

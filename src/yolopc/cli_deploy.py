@@ -48,16 +48,14 @@ def _add_dtype(p: argparse.ArgumentParser) -> None:
                    help="the device's half type: bf16 on a CPU, fp16 on a GPU")
 
 
-def resolve_dtype(dtype: str, device: str) -> str:
-    """``half`` -> ``fp16`` on a GPU and ``bf16`` on the CPU; other names unchanged."""
-    if dtype != "half":
-        return dtype
-    return "bf16" if device == "cpu" else "fp16"
-
-
 def run_predict(args: argparse.Namespace) -> int:
     from yolopc.config import numbered_folder
-    from yolopc.inference.predictor import Predictor, load_backend, read_camera
+    from yolopc.inference.predictor import (
+        Predictor,
+        load_backend,
+        read_camera,
+        set_input_size,
+    )
     from yolopc.inference.sources import count_frames, expand_sources
     from yolopc.inference.writer import PredictionWriter
     from yolopc.progress import progress_bar
@@ -66,17 +64,11 @@ def run_predict(args: argparse.Namespace) -> int:
         raise ValueError("--depth and --camera go together")
     camera = read_camera(args.camera) if args.camera else None
     backend = load_backend(args.weights, args.backend or "auto", args.device, args.threads,
-                           resolve_dtype(args.dtype, args.device))
+                           args.dtype)
     if not args.quiet and getattr(backend, "dtype_timings", None):
         timings = ", ".join(f"{k} {v:.1f} ms" for k, v in backend.dtype_timings.items())
         print(f"dtype auto: {backend.dtype} ({timings} per {backend.imgsz} px image)")
-    if args.imgsz and args.imgsz != backend.imgsz:
-        if not backend.dynamic:
-            raise ValueError(f"{args.weights}: a static ONNX model runs at {backend.imgsz} px "
-                             "only; export it with --dynamic or drop --imgsz")
-        if args.imgsz % 64:
-            raise ValueError(f"imgsz {args.imgsz}: must be a multiple of 64")
-        backend.imgsz = args.imgsz
+    set_input_size(backend, args.imgsz, args.weights)
     predictor = Predictor(backend, args.conf, args.iou, args.kpt_conf, args.max_det, args.batch,
                           keep_images=args.save_img)
     items = expand_sources(args.sources)
@@ -187,7 +179,7 @@ def run_serve(args: argparse.Namespace) -> int:
     from yolopc.inference.predictor import load_backend
 
     backend = load_backend(args.weights, args.backend or "auto", args.device, args.threads,
-                           resolve_dtype(args.dtype, args.device))
+                           args.dtype)
     app = create_app(backend, conf=args.conf, kpt_conf=args.kpt_conf, max_bytes=args.max_bytes,
                      model_name=str(args.weights))
     uvicorn.run(app, host=args.host, port=args.port, log_level="info")

@@ -193,6 +193,7 @@ def test_auto_dtype_keeps_fp32_unless_the_half_type_is_timed_faster(nano, monkey
 def test_unsupported_dtypes_are_refused_with_a_reason(nano, tmp_path):
     from yolopc.inference.predictor import TorchBackend, load_backend
 
+    assert TorchBackend(nano, 64, dtype="half").dtype == "bf16"  # --half on a CPU
     with pytest.raises(ValueError, match="GPU"):
         TorchBackend(nano, 64, dtype="fp16")
     with pytest.raises(ValueError, match="unknown dtype"):

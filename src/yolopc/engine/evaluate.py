@@ -157,16 +157,10 @@ def evaluate_deployed(weights: str | Path, data: str | Path, split: str = "val",
     imgsz: the input size; a static ONNX model runs only at its own (None: the model's).
     """
     from yolopc.data.dataset import TeaShootDataset, build_dataloader
-    from yolopc.inference.predictor import load_backend
+    from yolopc.inference.predictor import load_backend, set_input_size
 
     backend = load_backend(weights, "auto", device, threads, dtype)
-    if imgsz and imgsz != backend.imgsz:
-        if not backend.dynamic:
-            raise ValueError(f"{weights}: a static ONNX model runs at {backend.imgsz} px only; "
-                             "export it with --dynamic or drop --imgsz")
-        if imgsz % 64:
-            raise ValueError(f"imgsz {imgsz}: must be a multiple of 64 (the largest stride)")
-        backend.imgsz = imgsz
+    set_input_size(backend, imgsz, weights)
     dataset = TeaShootDataset(data, split, backend.imgsz)
     loader = build_dataloader(dataset, batch, workers=workers)
     return evaluate_backend(backend, loader, conf, iou, max_det,

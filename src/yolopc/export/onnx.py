@@ -59,9 +59,7 @@ class DecodedOutput(nn.Module):
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """images: (B, 3, H, W) in 0-1, H and W multiples of 64 -> (B, N, 5 + C + 3K)."""
-        anchors = self.model.anchors
-        anchors = anchors if anchors.dtype == torch.float32 else anchors.float()
-        codec = PoseCodec(self.strides, anchors, self.num_classes, self.num_keypoints)
+        codec = PoseCodec(self.strides, self.model.anchors, self.num_classes, self.num_keypoints)
         raw = [r if r.dtype == torch.float32 else r.float() for r in self.model(images)]
         out = codec.decode(raw)  # pixels in float32 whatever the network's dtype
         return torch.cat(

@@ -31,14 +31,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from onnxruntime.quantization import CalibrationDataReader
+from onnxruntime.quantization import CalibrationDataReader, CalibrationMethod
 
 CALIBRATION_IMAGES = 64
 """Default number of calibration images."""
 NETWORK_PREFIX = "/model/"
 """Node names of the network inside :class:`~yolopc.export.onnx.DecodedOutput`; the others
 (the decoding) are left in float32."""
-CALIBRATION_METHODS = ("percentile", "minmax", "entropy")
+CALIBRATION_METHODS = {"percentile": CalibrationMethod.Percentile,
+                       "minmax": CalibrationMethod.MinMax,
+                       "entropy": CalibrationMethod.Entropy}
+"""``method`` names of :func:`quantize_onnx` -> ONNX Runtime's calibration methods."""
 
 
 def quantized_nodes(nodes: list[Any]) -> list[str]:
@@ -150,7 +153,7 @@ def quantize_onnx(
             when they hold no images.
     """
     import onnx
-    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     from yolopc.data.dataset import TeaShootDataset
@@ -182,9 +185,7 @@ def quantize_onnx(
         quantize_static(
             str(prepared), str(quantized), reader, quant_format=QuantFormat.QDQ,
             per_channel=True, activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-            calibrate_method={"percentile": CalibrationMethod.Percentile,
-                              "minmax": CalibrationMethod.MinMax,
-                              "entropy": CalibrationMethod.Entropy}[method],
+            calibrate_method=CALIBRATION_METHODS[method],
             nodes_to_quantize=network,
             extra_options={"CalibStridedMinMax": chunk_size(len(reader)),
                            **({"CalibPercentile": 99.99} if method == "percentile" else {})},

@@ -40,8 +40,9 @@ class Backend(Protocol):
     def __call__(self, images: np.ndarray) -> np.ndarray: ...
 
 
-DTYPES = ("auto", "fp32", "bf16", "fp16")
-"""Compute dtypes of the torch backend; ``auto`` times the candidates once and keeps the fastest."""
+DTYPES = ("auto", "half", "fp32", "bf16", "fp16")
+"""Compute dtypes of the torch backend; ``half`` is the device's native half type, ``auto``
+times it against fp32 once and keeps the faster."""
 
 
 class TorchBackend:
@@ -49,12 +50,13 @@ class TorchBackend:
     weights and inputs in channels-last memory layout (oneDNN's fast path on a CPU: 1.4x at
     320 px for ``yolo-pc-n`` on 2 threads).
 
-    dtype: ``fp32``; ``bf16`` (CPUs with AVX-512 BF16 or AMX, and GPUs); ``fp16`` (GPUs); or
-    ``auto``: fp32 and the half type the device runs natively (bf16 on such a CPU, fp16 on a
-    GPU) each run a few images at ``imgsz`` and the faster is kept, the half type only when it
-    is at least 10% faster. The choice and its timings are in ``dtype`` and ``dtype_timings``
-    (milliseconds per image). The network runs in that dtype; decoding (boxes and keypoints in
-    pixels) and the output always stay float32, and so do the anchors.
+    dtype: ``fp32``; ``bf16`` (CPUs with AVX-512 BF16 or AMX, and GPUs); ``fp16`` (GPUs);
+    ``half``: fp16 on a GPU, bf16 on a CPU; or ``auto``: fp32 and the half type the device runs
+    natively (bf16 on such a CPU, fp16 on a GPU) each run a few images at ``imgsz`` and the
+    faster is kept, the half type only when it is at least 10% faster. The choice and its
+    timings are in ``dtype`` and ``dtype_timings`` (milliseconds per image). The network runs in
+    that dtype; decoding (boxes and keypoints in pixels) and the output always stay float32, and
+    so do the anchors.
     """
 
     dynamic = True  # any multiple of 64 works
@@ -71,6 +73,8 @@ class TorchBackend:
         if dtype not in DTYPES:
             raise ValueError(f"unknown dtype {dtype!r}; choose one of {', '.join(DTYPES)}")
         self._torch = torch
+        self._torch_dtypes = {"fp32": torch.float32, "bf16": torch.bfloat16,
+                              "fp16": torch.float16}
         self.device = select_device(device)
         network = copy.deepcopy(model).float().eval()
         if fuse:
@@ -80,21 +84,22 @@ class TorchBackend:
         self.imgsz = imgsz
         self.num_classes = int(network.config.num_classes)
         self.dtype_timings: dict[str, float] = {}
+        if dtype == "half":
+            dtype = "fp16" if self.device.type == "cuda" else "bf16"
         if dtype == "auto":
-            dtype = self._fastest_dtype()
-        self.dtype = dtype
-        self.network = self._in_dtype(dtype)
+            self.dtype, self.network = self._fastest()
+        else:
+            self.dtype, self.network = dtype, self._in_dtype(dtype)
 
     def _in_dtype(self, dtype: str) -> Any:
         """The decoded network with its weights in ``dtype`` (anchors kept float32)."""
         if dtype == "fp32":
             return self._float
-        torch = self._torch
         if dtype == "fp16" and self.device.type == "cpu":
             raise ValueError("fp16 runs on a GPU; on a CPU use bf16")
         import copy
 
-        half = copy.deepcopy(self._float).to(torch.bfloat16 if dtype == "bf16" else torch.float16)
+        half = copy.deepcopy(self._float).to(self._torch_dtypes[dtype])
         half.model.anchors = self._float.model.anchors.clone()
         return half
 
@@ -109,15 +114,19 @@ class TorchBackend:
             supported = False
         return "bf16" if supported else None
 
-    def _fastest_dtype(self, runs: int = 3) -> str:
+    def _fastest(self, runs: int = 3) -> tuple[str, Any]:
+        """``(dtype, network)`` of the faster of fp32 and the native half type, each timed on
+        ``runs`` images after a warm-up (the median is kept in ``dtype_timings``)."""
         import time
 
         half = self.native_half()
         if half is None:
-            return "fp32"
+            return "fp32", self._float
         images = np.random.default_rng(0).random((1, 3, self.imgsz, self.imgsz), np.float32)
+        candidates = {}
         for dtype in ("fp32", half):
-            self.network, self.dtype = self._in_dtype(dtype), dtype
+            self.dtype, self.network = dtype, self._in_dtype(dtype)  # what __call__ runs
+            candidates[dtype] = self.network
             self(images)  # warm-up: oneDNN builds its kernels on the first call
             times = []
             for _ in range(runs):
@@ -125,16 +134,30 @@ class TorchBackend:
                 self(images)
                 times.append((time.perf_counter() - start) * 1000)
             self.dtype_timings[dtype] = sorted(times)[runs // 2]
-        return half if self.dtype_timings[half] < 0.9 * self.dtype_timings["fp32"] else "fp32"
+        chosen = half if self.dtype_timings[half] < 0.9 * self.dtype_timings["fp32"] else "fp32"
+        return chosen, candidates[chosen]
 
     def __call__(self, images: np.ndarray) -> np.ndarray:
         """images (B, 3, S, S) float32 0-1 -> decoded predictions (B, N, 5 + C + 3K) float32."""
         torch = self._torch
-        dtype = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}[self.dtype]
         with torch.inference_mode():
-            batch = torch.from_numpy(np.ascontiguousarray(images)).to(self.device, dtype)
+            batch = torch.from_numpy(np.ascontiguousarray(images)).to(
+                self.device, self._torch_dtypes[self.dtype])
             batch = batch.contiguous(memory_format=torch.channels_last)
             return self.network(batch).float().cpu().numpy()
+
+
+def set_input_size(backend: Backend, imgsz: int | None, source: str | Path) -> None:
+    """Run ``backend`` (loaded from ``source``) at ``imgsz`` px instead of its own size; a
+    static ONNX model cannot, and sides must be multiples of 64. None keeps its size."""
+    if not imgsz or imgsz == backend.imgsz:
+        return
+    if not backend.dynamic:
+        raise ValueError(f"{source}: a static ONNX model runs at {backend.imgsz} px only; "
+                         "export it with --dynamic or drop --imgsz")
+    if imgsz % 64:
+        raise ValueError(f"imgsz {imgsz}: must be a multiple of 64")
+    backend.imgsz = imgsz
 
 
 def load_backend(weights: str | Path, backend: str = "auto", device: str = "cpu",

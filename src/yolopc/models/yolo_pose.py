@@ -92,6 +92,8 @@ class ModelConfig:
     dsconv_chain: tuple[tuple[int, int], ...] = ((1, 4), (2, 4), (3, 2))
     tower_depth: int = 6
     num_levels: int = 4
+    stem: str = "reorg"
+    channel_multiple: int = 8
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -155,9 +157,9 @@ def preset(name: str) -> ModelConfig:
     raise ValueError(f"unknown model preset {name!r}; choose one of: {', '.join(preset_names())}")
 
 
-def scale_width(channels: int, width: float) -> int:
-    """Channels times the width multiplier, rounded up to a multiple of 8."""
-    return max(8, int(math.ceil(channels * width / 8) * 8))
+def scale_width(channels: int, width: float, multiple: int = 8) -> int:
+    """Channels times the width multiplier, rounded up to a multiple of ``multiple``."""
+    return max(multiple, int(math.ceil(channels * width / multiple) * multiple))
 
 
 def scale_depth(n: int, depth: float) -> int:
@@ -168,9 +170,14 @@ class Backbone(nn.Module):
     """``(B, 3, H, W) -> [P3, P4, P5, P6]`` features at strides 8, 16, 32, 64."""
 
     def __init__(self, widths: tuple[int, ...], chain_depth: int, conv: ConvFactory,
-                 chain_convs: tuple[tuple[ConvFactory, ...], ...]) -> None:
+                 chain_convs: tuple[tuple[ConvFactory, ...], ...], stem: str = "reorg") -> None:
         super().__init__()
-        self.stem = nn.Sequential(ReOrg(), Conv(12, widths[0], 3, 1))
+        if stem == "reorg":  # space to depth, then a 3x3 conv at half resolution
+            self.stem = nn.Sequential(ReOrg(), Conv(12, widths[0], 3, 1))
+        elif stem == "conv":  # one strided 3x3 conv, a quarter of the FLOPs
+            self.stem = nn.Sequential(Conv(3, widths[0], 3, 2))
+        else:
+            raise ValueError(f"stem {stem!r}: choose 'reorg' or 'conv'")
         self.stages = nn.ModuleList()
         for i, (c_in, c_out) in enumerate(zip(widths[:-1], widths[1:])):
             self.stages.append(nn.Sequential(
@@ -239,8 +246,10 @@ class YOLOPose(nn.Module):
         if not 1 <= levels <= len(STRIDES):
             raise ValueError(f"num_levels {levels}: must be 1 to {len(STRIDES)}")
         strides = STRIDES[:levels]
-        backbone_widths = tuple(scale_width(c, width) for c in BACKBONE_WIDTHS[:levels + 2])
-        neck_widths = tuple(scale_width(c, width) for c in NECK_WIDTHS[:levels])
+        multiple = config.channel_multiple
+        backbone_widths = tuple(scale_width(c, width, multiple)
+                                for c in BACKBONE_WIDTHS[:levels + 2])
+        neck_widths = tuple(scale_width(c, width, multiple) for c in NECK_WIDTHS[:levels])
         chain_depth = scale_depth(4, config.depth)
         conv: ConvFactory = GhostConv if config.ghost else Conv
         snakes = dict(config.dsconv_chain) if config.dsconv else {}
@@ -255,7 +264,7 @@ class YOLOPose(nn.Module):
             def attention(channels: int) -> nn.Module:
                 return ELA(channels, config.ela_kernel, groups=config.ela_groups)
 
-        self.backbone = Backbone(backbone_widths, chain_depth, conv, chain_convs)
+        self.backbone = Backbone(backbone_widths, chain_depth, conv, chain_convs, config.stem)
         self.neck = Neck(backbone_widths[2:], neck_widths, chain_depth, conv, attention)
         self.head = KeypointHead(tuple(2 * c for c in neck_widths), 3, config.num_classes,
                                  config.num_keypoints, strides, config.tower_depth)

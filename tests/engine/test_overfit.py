@@ -27,12 +27,12 @@ SETTINGS = dict(model="yolo-pc-n", imgsz=256, batch=4, nbs=4, workers=0, epochs=
 
 
 def test_yolo_pc_n_overfits_eight_synthetic_images(tmp_path: Path):
-    """Training seeds 0, 1, 2 of these settings reached box AP50 0.835 / 0.848 / 1.000, pose
-    AP50 0.809 / 0.848 / 1.000, APK 89.6 / 97.8 / 97.2 and NME 0.041 / 0.018 / 0.020 on one
-    2-core x86_64 CPU; the bars sit at least 0.1 below the worst seed (APK 14 points, NME
-    0.03 above it), so another CPU's rounding, which changes the trajectory as another seed
-    does, still clears them. What the worst seeds miss is one 8 px wide shoot in a corner and
-    a few duplicate boxes."""
+    """Training seeds 0, 1, 2 of these settings reached box AP50 0.917 / 0.816 / 1.000, pose
+    AP50 0.917 / 0.820 / 1.000, APK 95.0 / 91.4 / 97.8 and NME 0.024 / 0.031 / 0.018 on a
+    2-core AMD EPYC (AVX2) CPU (the nano before its conv stem and single snake: 0.835 / 0.848
+    / 1.000 box AP50 on a 2-core Intel CPU with AVX-512); the bars sit at least 0.1 below the
+    worst seed (APK 16 points, NME 0.039 above it), so another CPU's rounding, which changes the
+    trajectory as another seed does, still clears them."""
     synthesize(tmp_path / "labelme", 8, seed=1, size=(256, 192), difficulty="easy")
     convert_labelme(tmp_path / "labelme", tmp_path / "ds",
                     ConvertOptions(test_count=0, val_ratio=0.0), progress=False)

@@ -22,6 +22,11 @@ TABLE_3 = {  # preset: (params in millions, GFLOPs at 640 x 640)
 }
 
 
+def _out_channels(block: torch.nn.Module) -> int:
+    """Output channels of a stage: those of its last ELAN's 1x1 transition."""
+    return block[-1].out.conv.out_channels
+
+
 def _params(model: torch.nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
 
@@ -88,6 +93,40 @@ def test_nano_costs_no_more_than_yolov8n_pose():
     assert 4.0 < 4 * counter.get_total_flops() / 1e9 < 9.4
     sizes = [_params(YOLOPose(preset(f"yolo-pc{s}"))) for s in ("-n", "-s", "-m")]
     assert sizes == sorted(sizes) and sizes[-1] < TABLE_3["yolo-pc"][0] * 1e6
+
+
+def test_stem_and_channel_multiple_are_settings_that_old_configs_keep():
+    """``stem="conv"`` is one strided conv on the RGB input; ``channel_multiple`` rounds every
+    width; a saved config without the two keys (older checkpoints) rebuilds the ReOrg stem and
+    multiples of 8."""
+    from dataclasses import replace
+
+    from yolopc.models.common import ReOrg
+    from yolopc.models.yolo_pose import ModelConfig
+
+    base = replace(preset("yolo-pc-n"), stem="reorg", channel_multiple=8,
+                   dsconv_chain=((2, 4),))
+    old = base.to_dict()
+    del old["stem"], old["channel_multiple"]
+    rebuilt = ModelConfig.from_dict(old)
+    assert rebuilt == base
+    assert isinstance(YOLOPose(rebuilt).backbone.stem[0], ReOrg)
+
+    conv_stem = YOLOPose(replace(base, stem="conv")).eval()
+    first = conv_stem.backbone.stem[0].conv
+    assert (first.in_channels, first.stride) == (3, (2, 2))
+    with torch.no_grad():
+        outputs = conv_stem(torch.rand(1, 3, 128, 128))
+    assert [tuple(o.shape) for o in outputs] == [(1, 3, 128 // s, 128 // s, 25)
+                                                for s in (8, 16, 32)]
+    wide = YOLOPose(replace(base, channel_multiple=16))
+    narrow = YOLOPose(base)
+    stage_widths = [[_out_channels(stage) for stage in m.backbone.stages] for m in (narrow, wide)]
+    assert stage_widths[0] == [40, 80, 160, 240]  # 128, 256, 512, 768 x 0.3125, multiples of 8
+    assert stage_widths[1] == [48, 80, 160, 240]  # the same rounded up to multiples of 16
+    assert [conv.in_channels // 2 for conv in wide.head.det] == [48, 80, 128]
+    with pytest.raises(ValueError, match="stem"):
+        YOLOPose(replace(base, stem="focus"))
 
 
 def test_unknown_preset_lists_the_choices():

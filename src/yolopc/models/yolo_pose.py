@@ -25,16 +25,18 @@ The paper's changes are switches on :class:`ModelConfig`:
   the parameters at a quarter of the FLOPs).
 - ``box_loss``: ``ciou`` or ``eiou``, read by the loss, not by the network.
 
-Sizes: ``width`` and ``depth`` multipliers scale channels (rounded to multiples of 8) and the
-ELAN chain length; the presets table gives the paper's full size and ``-m``, ``-s``, ``-n``.
-The full, ``-m`` and ``-s`` sizes keep the paper's topology. The nano is ours to design
-(``NANO_TOPOLOGY``, measured with ``benchmarks/learning.py``, see ``docs/learning.md``): at the
-image sizes a CPU trains on (320-640 px) tea shoots are 10-60 px, so the stride-64 level never
-gets a target (at 320 px the stride-32 one hardly does either); it has three levels (strides 8
-to 32), keypoint towers of two depthwise convs instead of six, and DSConv only in the stride-16
-chain, where a snake costs least (at stride 8 the two snakes took a third of a training step).
-It keeps every module of the paper: GhostConv, DSConv, ELA-SPPCSPC and, for ``yolo-pc-n``,
-EIoU.
+Sizes: ``width`` and ``depth`` multipliers scale channels (rounded to multiples of
+``channel_multiple``, 8) and the ELAN chain length; the presets table gives the paper's full
+size and ``-m``, ``-s``, ``-n``. The full, ``-m`` and ``-s`` sizes keep the paper's topology.
+The nano is ours to design (``NANO_TOPOLOGY``, measured with ``benchmarks/learning.py``, see
+``docs/learning.md``): at the image sizes a CPU trains on (320-640 px) tea shoots are 10-60 px,
+so the stride-64 level never gets a target (at 320 px the stride-32 one hardly does either); it
+has three levels (strides 8 to 32), keypoint towers of two depthwise convs instead of six, one
+DSConv (the first conv of the stride-16 chain, where a snake costs least: at stride 8 two snakes
+took a third of a training step) and a stem of one strided 3x3 conv instead of ReOrg + conv
+(``stem="conv"``, a quarter of the stem's FLOPs). These last two made the network 1.2x faster in
+ONNX Runtime at the same accuracy. It keeps every module of the paper: GhostConv, DSConv,
+ELA-SPPCSPC and, for ``yolo-pc-n``, EIoU.
 """
 
 from __future__ import annotations
@@ -128,7 +130,8 @@ _PAPER_PRESETS: dict[str, ModelConfig] = {
     "yolo-pc": _variant("yolo-pc", True, True, True, "eiou"),
 }
 
-NANO_TOPOLOGY: dict[str, Any] = {"num_levels": 3, "tower_depth": 2, "dsconv_chain": ((2, 4),)}
+NANO_TOPOLOGY: dict[str, Any] = {"num_levels": 3, "tower_depth": 2, "dsconv_chain": ((2, 2),),
+                                 "stem": "conv"}
 """What the nano scale changes besides width and depth (see the module docstring)."""
 
 SCALES: dict[str, dict[str, Any]] = {

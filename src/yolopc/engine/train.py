@@ -84,8 +84,9 @@ def train_one_epoch(
         if schedule is not None:
             accumulate = schedule(iteration)
         batch = move_batch(batch, device)
+        images = batch["images"].contiguous(memory_format=torch.channels_last)
         with autocast_for(device, bf16, amp):
-            outputs = model(batch["images"])
+            outputs = model(images)
         loss, items = criterion([o.float() for o in outputs], batch)
         if not torch.isfinite(loss):
             skipped += 1

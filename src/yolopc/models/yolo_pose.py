@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from typing import Any
 
 import torch
@@ -96,6 +97,7 @@ class ModelConfig:
     num_levels: int = 4
     stem: str = "reorg"
     channel_multiple: int = 8
+    ghost_kernel: int = 5
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -254,7 +256,8 @@ class YOLOPose(nn.Module):
                                 for c in BACKBONE_WIDTHS[:levels + 2])
         neck_widths = tuple(scale_width(c, width, multiple) for c in NECK_WIDTHS[:levels])
         chain_depth = scale_depth(4, config.depth)
-        conv: ConvFactory = GhostConv if config.ghost else Conv
+        conv: ConvFactory = (partial(GhostConv, cheap_kernel=config.ghost_kernel)
+                             if config.ghost else Conv)
         snakes = dict(config.dsconv_chain) if config.dsconv else {}
         chain_convs = tuple(
             tuple(DSConv if j < min(chain_depth, scale_depth(snakes[i], config.depth))

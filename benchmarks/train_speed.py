@@ -106,7 +106,9 @@ def training_step(name: str, batch: dict[str, Any]) -> tuple[torch.nn.Module, St
             loss, items = model.loss(inputs)
             return loss.sum(), items
     else:
-        model = YOLOPose(preset(name)).train()
+        # channels-last, as yolopc's fit trains (Ultralytics' trainer keeps NCHW)
+        model = YOLOPose(preset(name)).train().to(memory_format=torch.channels_last)
+        images = batch["images"].contiguous(memory_format=torch.channels_last)
         config = TrainConfig()
         criterion = PoseCriterion(
             model, box_loss=model.config.box_loss, kpt_loss_sigmas=config.kpt_loss_sigmas,
@@ -116,7 +118,7 @@ def training_step(name: str, batch: dict[str, Any]) -> tuple[torch.nn.Module, St
             kpt_l1_weight=config.kpt_l1_weight)
 
         def loss_of() -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-            return criterion(model(batch["images"]), batch)
+            return criterion(model(images), batch)
 
     optimizer = optimiser(model)
 

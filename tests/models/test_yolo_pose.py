@@ -97,8 +97,8 @@ def test_nano_costs_no_more_than_yolov8n_pose():
 
 def test_stem_and_channel_multiple_are_settings_that_old_configs_keep():
     """``stem="conv"`` is one strided conv on the RGB input; ``channel_multiple`` rounds every
-    width; a saved config without the two keys (older checkpoints) rebuilds the ReOrg stem and
-    multiples of 8."""
+    width; ``ghost_kernel`` is every GhostConv's cheap depthwise kernel; a saved config without
+    these keys (older checkpoints) rebuilds the ReOrg stem, multiples of 8 and 5 x 5."""
     from dataclasses import replace
 
     from yolopc.models.common import ReOrg
@@ -107,7 +107,7 @@ def test_stem_and_channel_multiple_are_settings_that_old_configs_keep():
     base = replace(preset("yolo-pc-n"), stem="reorg", channel_multiple=8,
                    dsconv_chain=((2, 4),))
     old = base.to_dict()
-    del old["stem"], old["channel_multiple"]
+    del old["stem"], old["channel_multiple"], old["ghost_kernel"]
     rebuilt = ModelConfig.from_dict(old)
     assert rebuilt == base
     assert isinstance(YOLOPose(rebuilt).backbone.stem[0], ReOrg)
@@ -127,6 +127,11 @@ def test_stem_and_channel_multiple_are_settings_that_old_configs_keep():
     assert [conv.in_channels // 2 for conv in wide.head.det] == [48, 80, 128]
     with pytest.raises(ValueError, match="stem"):
         YOLOPose(replace(base, stem="focus"))
+    cheap = {m.cheap.conv.kernel_size for m in YOLOPose(replace(base, ghost_kernel=3)).modules()
+             if isinstance(m, GhostConv)}
+    assert cheap == {(3, 3)}
+    assert {m.cheap.conv.kernel_size for m in narrow.modules() if isinstance(m, GhostConv)} == {
+        (5, 5)}
 
 
 def test_unknown_preset_lists_the_choices():

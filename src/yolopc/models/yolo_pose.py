@@ -34,8 +34,10 @@ so the stride-64 level never gets a target (at 320 px the stride-32 one hardly d
 has three levels (strides 8 to 32), keypoint towers of two depthwise convs instead of six, one
 DSConv (the first conv of the stride-16 chain, where a snake costs least: at stride 8 two snakes
 took a third of a training step) and a stem of one strided 3x3 conv instead of ReOrg + conv
-(``stem="conv"``, a quarter of the stem's FLOPs). These last two made the network 1.2x faster in
-ONNX Runtime at the same accuracy. It keeps every module of the paper: GhostConv, DSConv,
+(``stem="conv"``, a quarter of the stem's FLOPs). These two made the network 1.2x faster in
+ONNX Runtime at the same accuracy. Its GhostConvs' cheap depthwise convs are 3 x 3 (GhostNet's
+d = 3) instead of 5 x 5 (``ghost_kernel``): the backward pass of 5 x 5 depthwise convs took a
+third of a training step's convolution time on a CPU. It keeps every module of the paper: GhostConv, DSConv,
 ELA-SPPCSPC and, for ``yolo-pc-n``, EIoU.
 """
 
@@ -133,7 +135,7 @@ _PAPER_PRESETS: dict[str, ModelConfig] = {
 }
 
 NANO_TOPOLOGY: dict[str, Any] = {"num_levels": 3, "tower_depth": 2, "dsconv_chain": ((2, 2),),
-                                 "stem": "conv"}
+                                 "stem": "conv", "ghost_kernel": 3}
 """What the nano scale changes besides width and depth (see the module docstring)."""
 
 SCALES: dict[str, dict[str, Any]] = {

@@ -104,7 +104,7 @@ def test_stem_and_channel_multiple_are_settings_that_old_configs_keep():
     from yolopc.models.common import ReOrg
     from yolopc.models.yolo_pose import ModelConfig
 
-    base = replace(preset("yolo-pc-n"), stem="reorg", channel_multiple=8,
+    base = replace(preset("yolo-pc-n"), stem="reorg", channel_multiple=8, ghost_kernel=5,
                    dsconv_chain=((2, 4),))
     old = base.to_dict()
     del old["stem"], old["channel_multiple"], old["ghost_kernel"]

@@ -3,9 +3,11 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import jsonschema
 
+from yolopc.demo import DemoOptions, train_config
 from yolopc.inference.results import load_json_schema
 
 
@@ -30,3 +32,9 @@ def test_demo_trains_evaluates_and_predicts(tmp_path):
         validator.validate(json.loads(path.read_text()))
     for path, what in (("predictions", "annotated images"), ("train/results.png", "training")):
         assert str(out / path) in result.stdout and what in result.stdout
+
+
+def test_demo_steps_after_every_batch_of_8():
+    config = train_config(DemoOptions(), Path("demo/dataset/dataset.yaml"))
+    assert (config.batch, config.nbs, config.time_limit) == (8, 8, 5.0)
+    assert train_config(DemoOptions(batch=4), Path("d.yaml")).nbs == 4  # never accumulated

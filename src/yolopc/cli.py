@@ -354,7 +354,8 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
                    help="synthetic photos (default 240; 12.5%% of them are the test split)")
     p.add_argument("--size", type=_size, default=(640, 480), help="WxH (default 640x480)")
     p.add_argument("--imgsz", type=int, default=320, help="network input (default 320)")
-    p.add_argument("--batch", type=int, default=16, help="batch (default 16)")
+    p.add_argument("--batch", type=int, default=8,
+                   help="batch, not accumulated (default 8: twice the steps of 16 in the budget)")
     p.add_argument("--difficulty", choices=("easy", "normal", "hard"), default="normal")
     p.add_argument("--workers", type=int, default=-1,
                    help="loader processes (default -1: none on 2 or fewer cores, else half)")

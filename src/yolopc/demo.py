@@ -47,7 +47,7 @@ class DemoOptions:
     images: int = 240
     size: tuple[int, int] = (640, 480)
     imgsz: int = 320
-    batch: int = 16
+    batch: int = 8
     holdout: int = 4
     difficulty: str = "normal"
     seed: int = 0
@@ -57,11 +57,14 @@ class DemoOptions:
 
 def train_config(options: DemoOptions, data: Path) -> TrainConfig:
     """``yolopc train``'s defaults with a time budget: the epoch count follows the minutes, so
-    the learning-rate schedule still runs to its end."""
+    the learning-rate schedule still runs to its end. The batch (8) is not accumulated
+    (``nbs`` = batch): in 5 minutes on 2 cores that is twice the optimiser steps of batch 16
+    for about 1.15x the time per image, and test box AP50 0.51 instead of 0.46 (see
+    ``docs/learning.md``)."""
     return TrainConfig(
         data=str(data), model="yolo-pc-n", epochs=300, imgsz=options.imgsz, batch=options.batch,
-        workers=options.workers, seed=options.seed, project=str(options.out), name="train",
-        exist_ok=True, patience=0, time_limit=options.minutes)
+        nbs=options.batch, workers=options.workers, seed=options.seed, project=str(options.out),
+        name="train", exist_ok=True, patience=0, time_limit=options.minutes)
 
 
 def describe(result: Results) -> str:

@@ -20,7 +20,7 @@ from yolopc.cli import main
 from yolopc.config import TrainConfig
 from yolopc.data.convert import ConvertOptions, convert_labelme
 from yolopc.data.synth import synthesize
-from yolopc.engine.fit import _write_results, fit
+from yolopc.engine.fit import PLOT_EVERY_S, _write_results, fit, plot_due
 from yolopc.models.checkpoint import load_checkpoint
 
 QUICK = dict(model="ghost-n", imgsz=64, batch=2, workers=0, epochs=2, warmup_epochs=0,
@@ -58,11 +58,15 @@ def test_a_run_writes_weights_results_and_config(dataset, tmp_path):
 
 
 def test_time_limit_shortens_the_run_and_still_writes_best(dataset, tmp_path):
-    run = fit(_config(dataset, tmp_path, "timed", epochs=50, time_limit=0.0001, val=False),
+    # 6000 epochs of 2 steps would be a long run for optimizer=auto (SGD); the limit ends it
+    # after one epoch, and a time-limited run counts as short (AdamW)
+    run = fit(_config(dataset, tmp_path, "timed", epochs=6000, time_limit=0.0001, val=False),
               progress=False)
     rows = (run / "results.csv").read_text().strip().splitlines()
     assert len(rows) == 2  # header + the one epoch that the limit allows
-    assert load_checkpoint(run / "weights" / "last.pt")["train_args"]["epochs"] == 1
+    train_args = load_checkpoint(run / "weights" / "last.pt")["train_args"]
+    assert train_args["epochs"] == 1
+    assert train_args["optimizer"] == "AdamW"
     best = load_checkpoint(run / "weights" / "best.pt")
     assert "train_state" not in best and best["epoch"] == 0
 
@@ -187,3 +191,12 @@ def test_results_csv_aligns_columns_by_name_whatever_the_order_of_a_row(tmp_path
     assert [r["grad/total"] for r in rows] == ["9.0", "5.0", "4.0"]
     assert [r["pos/P3"] for r in rows] == ["7.0", "6.0", "5.0"]
     assert [r["box_AP50"] for r in rows] == ["", "", "0.5"]
+
+
+def test_results_png_is_redrawn_so_that_drawing_stays_a_small_share_of_training():
+    # a cheap plot is redrawn every PLOT_EVERY_S seconds, never sooner
+    assert not plot_due(PLOT_EVERY_S - 1, plot_cost_s=0.1)
+    assert plot_due(PLOT_EVERY_S + 1, plot_cost_s=0.1)
+    # a plot of 2.4 s (a small CPU) waits 120 s: 2% of the time, not 7% of 35 s epochs
+    assert not plot_due(100.0, plot_cost_s=2.4)
+    assert plot_due(121.0, plot_cost_s=2.4)

@@ -6,7 +6,7 @@
     weights/best.pt   whenever fitness (mean of box and pose AP50-95 on val) improves;
                       without validation, the final weights, written when training ends
     results.csv       one row per epoch: losses, metrics, learning rate
-    results.png       the same, plotted (every PLOT_EVERY_S seconds and at the end)
+    results.png       the same, plotted during training (see PLOT_EVERY_S) and at the end
     config.yaml       the full configuration
 
 Each epoch reseeds every random generator from ``seed + epoch``, so a run resumed from
@@ -47,7 +47,16 @@ from yolopc.models.yolo_pose import YOLOPose, preset
 from yolopc.viz.plots import plot_results
 
 PLOT_EVERY_S = 30.0
-"""results.png is redrawn at most this often (a plot costs about a second on a small CPU)."""
+PLOT_SHARE = 0.02
+"""During training results.png is redrawn at most every ``PLOT_EVERY_S`` seconds, and so that
+drawing takes at most ``PLOT_SHARE`` of the time: a plot costs 1-3 s on a small CPU, 7% of a
+5-minute demo's epochs when redrawn after each of them."""
+
+
+def plot_due(since_last_s: float, plot_cost_s: float) -> bool:
+    """Whether results.png is redrawn now, ``since_last_s`` after the last drawing, which
+    took ``plot_cost_s``."""
+    return since_last_s > max(PLOT_EVERY_S, plot_cost_s / PLOT_SHARE)
 
 
 def seed_everything(seed: int) -> None:
@@ -222,9 +231,13 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
     if config.optimizer.lower() == "auto":
         images_per_step = max(config.batch * dist.world_size(), config.nbs)
         steps = math.ceil(len(train_set) / images_per_step) * config.epochs
-        config = resolve_optimizer(config, steps)
+        # With a time limit, `epochs` is only a bound and the run counts as short: the demo's
+        # bound of 300 epochs at batch 8 would count 14400 steps, and SGD learns nothing in 5 min.
+        counted = 0 if config.time_limit else steps
+        config = resolve_optimizer(config, counted)
+        length = f"{steps} steps" if counted else f"a run of {config.time_limit:g} minutes"
         log(f"optimizer auto: {config.optimizer} lr0 {config.lr0:g} momentum "
-            f"{config.momentum:g} for {steps} steps")
+            f"{config.momentum:g} for {length}")
         if is_main:
             config.save(run_dir / "config.yaml")
     optimizer = build_optimizer(model, config, accumulate)
@@ -253,6 +266,7 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
     stale = 0 if checkpoint is None else checkpoint["train_state"].get("stale_epochs", 0)
 
     fit_started = last_plot = time.time()
+    plot_cost = 0.0
     requested_epochs = config.epochs
     state = None
     for epoch in range(start_epoch, config.epochs):
@@ -309,9 +323,11 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
                    "lr": optimizer.param_groups[0]["lr"], "fitness": round(fitness(metrics), 5),
                    "seconds": round(time.time() - started, 1)}
             _write_results(run_dir / "results.csv", row)
-            if time.time() - last_plot > PLOT_EVERY_S:
+            if plot_due(time.time() - last_plot, plot_cost):
+                plot_started = time.time()
                 plot_results(run_dir / "results.csv", run_dir / "results.png")
                 last_plot = time.time()
+                plot_cost = last_plot - plot_started
             log(_epoch_line(row))
             if config.patience and stale >= config.patience:
                 log(f"no improvement for {stale} epochs (patience {config.patience}); stopping")

@@ -3,8 +3,10 @@
 ``optimizer="auto"`` (the default) picks by the length of the run, as Ultralytics does: AdamW
 with ``lr0 = AUTO_ADAMW_LR``, betas (0.9, 0.999) and no bias warm-up for runs of fewer than
 ``AUTO_SGD_STEPS`` optimiser steps, and YOLOv7's SGD (lr 0.01, Nesterov momentum 0.937) for
-longer ones. Measured in ``docs/learning.md``: on a short CPU run, YOLOv7's SGD barely moves a
-network whose gradients are dominated by the backbone, and yolo-pc-n learns faster at
+longer ones. A run with a time limit (``time_limit``, ``yolopc demo``) counts as short: its
+``epochs`` is only a bound (name ``optimizer=SGD`` for a long one). Measured in
+``docs/learning.md``: on a short CPU run, YOLOv7's SGD barely moves a network whose gradients
+are dominated by the backbone, and yolo-pc-n learns faster at
 ``AUTO_ADAMW_LR`` than at Ultralytics' ``0.002 * 5 / (4 + nc)`` (0.00167 for two classes;
 ``optimizer=AdamW lr0=0.00167 momentum=0.9 warmup_bias_lr=0`` gives Ultralytics' rule).
 

@@ -36,9 +36,9 @@ class TrainConfig:
     resume: bool | str = False
     patience: int = 50
     time_limit: float = 0.0
-    """Minutes of training (0: no limit). After every epoch the epoch count is set to what fits
-    in the time left at the mean epoch time so far (never above ``epochs``), so the
-    learning-rate schedule still runs to its end."""
+    """Minutes of training (0: no limit). After every epoch the epoch count is set to the one
+    whose end comes nearest the limit at the mean epoch time so far (never above ``epochs``),
+    so the learning-rate schedule still runs to its end."""
     # optimisation (yolopc.engine.optim): optimizer is auto, SGD or AdamW. The defaults are
     # the winners of the learning harness (docs/learning.md); recipe=yolov7 restores YOLOv7's.
     optimizer: str = "auto"

@@ -20,7 +20,7 @@ from yolopc.cli import main
 from yolopc.config import TrainConfig
 from yolopc.data.convert import ConvertOptions, convert_labelme
 from yolopc.data.synth import synthesize
-from yolopc.engine.fit import PLOT_EVERY_S, _write_results, fit, plot_due
+from yolopc.engine.fit import PLOT_EVERY_S, _write_results, epochs_within, fit, plot_due
 from yolopc.models.checkpoint import load_checkpoint
 
 QUICK = dict(model="ghost-n", imgsz=64, batch=2, workers=0, epochs=2, warmup_epochs=0,
@@ -200,3 +200,10 @@ def test_results_png_is_redrawn_so_that_drawing_stays_a_small_share_of_training(
     # a plot of 2.4 s (a small CPU) waits 120 s: 2% of the time, not 7% of 35 s epochs
     assert not plot_due(100.0, plot_cost_s=2.4)
     assert plot_due(121.0, plot_cost_s=2.4)
+
+
+def test_a_time_limit_takes_the_epoch_count_that_ends_nearest_it():
+    assert epochs_within(5, per_epoch_s=45.0) == 7  # 315 s, not 6 epochs and 270 s
+    assert epochs_within(5, per_epoch_s=41.0) == 7  # 287 s
+    assert epochs_within(5, per_epoch_s=55.0) == 5  # 275 s rather than 330 s
+    assert epochs_within(0.01, per_epoch_s=30.0) == 1  # never none

@@ -59,6 +59,12 @@ def plot_due(since_last_s: float, plot_cost_s: float) -> bool:
     return since_last_s > max(PLOT_EVERY_S, plot_cost_s / PLOT_SHARE)
 
 
+def epochs_within(minutes: float, per_epoch_s: float) -> int:
+    """The epoch count whose end comes nearest ``minutes`` at ``per_epoch_s`` an epoch (at
+    least 1): a time-limited run ends within half an epoch of its budget, on average at it."""
+    return max(1, round(minutes * 60 / per_epoch_s))
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)
@@ -284,7 +290,7 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
         if config.time_limit:  # re-estimated each epoch (saved with the checkpoint)
             per_epoch = (time.time() - fit_started) / (epoch + 1 - start_epoch)
             fits = start_epoch + max(epoch + 1 - start_epoch,
-                                     int(config.time_limit * 60 / per_epoch))
+                                     epochs_within(config.time_limit, per_epoch))
             fits = dist.broadcast_int(min(requested_epochs, fits))
             if fits != config.epochs:
                 config.epochs = fits

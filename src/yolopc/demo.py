@@ -59,7 +59,7 @@ def train_config(options: DemoOptions, data: Path) -> TrainConfig:
     """``yolopc train``'s defaults with a time budget: the epoch count follows the minutes, so
     the learning-rate schedule still runs to its end. The batch (8) is not accumulated
     (``nbs`` = batch): in 5 minutes on 2 cores that is twice the optimiser steps of batch 16
-    for about 1.15x the time per image, and test box AP50 0.51 instead of 0.46 (see
+    for about 1.1x the time per image, and test box AP50 0.51 instead of 0.46 (see
     ``docs/learning.md``)."""
     return TrainConfig(
         data=str(data), model="yolo-pc-n", epochs=300, imgsz=options.imgsz, batch=options.batch,

@@ -86,3 +86,5 @@ def test_conv_factory_switches_the_block() -> None:
     assert conv_factory(True) is GhostConv
     block = conv_factory(True)(16, 32, 3, 2, None, 1, True)
     assert block(torch.randn(1, 16, 8, 8)).shape == (1, 32, 4, 4)
+    assert conv_factory(False, cheap_kernel=3) is Conv
+    assert conv_factory(True, cheap_kernel=3)(16, 32, 3).cheap.conv.kernel_size == (3, 3)

@@ -6,6 +6,9 @@ lets a model builder make that switch with one flag.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from functools import partial
+
 import torch
 from torch import nn
 
@@ -56,9 +59,12 @@ class GhostConv(nn.Module):
         self.cheap.fuse()
 
 
-def conv_factory(ghost: bool) -> type[Conv] | type[GhostConv]:
-    """The CBS block a model builder should use: ``GhostConv`` if ``ghost`` else ``Conv``.
+def conv_factory(ghost: bool, cheap_kernel: int | None = None) -> Callable[..., nn.Module]:
+    """The CBS block a model builder should use: ``GhostConv`` if ``ghost`` else ``Conv``;
+    ``cheap_kernel`` sets the GhostConvs' cheap depthwise kernel (default: GhostConv's, 5).
 
     Both take ``(c1, c2, k=1, s=1, p=None, g=1, act=True)``.
     """
-    return GhostConv if ghost else Conv
+    if not ghost:
+        return Conv
+    return GhostConv if cheap_kernel is None else partial(GhostConv, cheap_kernel=cheap_kernel)

@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, replace
-from functools import partial
 from typing import Any
 
 import torch
@@ -56,7 +55,7 @@ from yolopc.models.common import Conv, ReOrg, fuse_modules
 from yolopc.models.dsconv import DSConv
 from yolopc.models.ela import ELA
 from yolopc.models.elan import ELAN, ConvFactory
-from yolopc.models.ghost import GhostConv
+from yolopc.models.ghost import conv_factory
 from yolopc.models.head import KeypointHead
 from yolopc.models.sppcspc import SPPCSPC
 
@@ -258,8 +257,7 @@ class YOLOPose(nn.Module):
                                 for c in BACKBONE_WIDTHS[:levels + 2])
         neck_widths = tuple(scale_width(c, width, multiple) for c in NECK_WIDTHS[:levels])
         chain_depth = scale_depth(4, config.depth)
-        conv: ConvFactory = (partial(GhostConv, cheap_kernel=config.ghost_kernel)
-                             if config.ghost else Conv)
+        conv: ConvFactory = conv_factory(config.ghost, config.ghost_kernel)
         snakes = dict(config.dsconv_chain) if config.dsconv else {}
         chain_convs = tuple(
             tuple(DSConv if j < min(chain_depth, scale_depth(snakes[i], config.depth))

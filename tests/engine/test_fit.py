@@ -21,7 +21,7 @@ from yolopc.config import TrainConfig
 from yolopc.data.convert import ConvertOptions, convert_labelme
 from yolopc.data.synth import synthesize
 from yolopc.engine.fit import PLOT_EVERY_S, _write_results, epochs_within, fit, plot_due
-from yolopc.models.checkpoint import load_checkpoint
+from yolopc.models.checkpoint import load_checkpoint, save_checkpoint
 
 QUICK = dict(model="ghost-n", imgsz=64, batch=2, workers=0, epochs=2, warmup_epochs=0,
              mosaic=0.0, autoanchor=True, seed=3)
@@ -67,8 +67,28 @@ def test_time_limit_shortens_the_run_and_still_writes_best(dataset, tmp_path):
     train_args = load_checkpoint(run / "weights" / "last.pt")["train_args"]
     assert train_args["epochs"] == 1
     assert train_args["optimizer"] == "AdamW"
+    # the budget is spent from the first batch on, so the rate has decayed to lr0 * lrf
+    # (an epoch-driven decay would still be at lr0 in epoch 0)
+    lr = float(next(csv.DictReader(rows))["lr"])
+    assert 0 < lr <= train_args["lr0"] * train_args["lrf"]
     best = load_checkpoint(run / "weights" / "best.pt")
     assert "train_state" not in best and best["epoch"] == 0
+
+
+def test_a_resumed_time_limited_run_counts_the_minutes_already_spent(dataset, tmp_path):
+    run = fit(_config(dataset, tmp_path, "timed", epochs=1, time_limit=10, val=False),
+              progress=False)
+    last = run / "weights" / "last.pt"
+    checkpoint = load_checkpoint(last)
+    assert checkpoint["train_state"]["elapsed_s"] > 0
+    # as if interrupted after epoch 0 of a 5-epoch bound, with all 10 minutes spent
+    checkpoint["train_args"]["epochs"] = 5
+    checkpoint["train_state"]["elapsed_s"] = 600.0
+    save_checkpoint(last, checkpoint)
+    fit(TrainConfig(resume=str(last)), progress=False)
+    resumed = load_checkpoint(last)
+    assert resumed["epoch"] == 1  # the one epoch it started, not the rest of the bound
+    assert resumed["train_state"]["elapsed_s"] > 600.0
 
 
 def _weights(path: Path) -> dict[str, torch.Tensor]:

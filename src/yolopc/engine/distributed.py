@@ -39,10 +39,12 @@ def is_main_process() -> bool:
 def setup() -> None:
     """Join the process group once, when launched by torchrun."""
     if is_distributed() and not torch_dist.is_initialized():
-        backend = "nccl" if torch.cuda.is_available() else "gloo"
-        if backend == "nccl":
+        if torch.cuda.is_available():
             torch.cuda.set_device(local_rank())
-        torch_dist.init_process_group(backend)
+            # gloo beside NCCL carries the small CPU tensors of the broadcasts below
+            torch_dist.init_process_group("cpu:gloo,cuda:nccl")
+        else:
+            torch_dist.init_process_group("gloo")
 
 
 def cleanup() -> None:
@@ -67,6 +69,15 @@ def broadcast_int(value: int) -> int:
     tensor = torch.tensor([int(value)])
     torch_dist.broadcast(tensor, src=0)
     return int(tensor.item())
+
+
+def broadcast_float(value: float) -> float:
+    """Rank 0's ``value`` on every rank (e.g. the share of a time budget spent)."""
+    if not torch_dist.is_initialized():
+        return value
+    tensor = torch.tensor([float(value)], dtype=torch.float64)
+    torch_dist.broadcast(tensor, src=0)
+    return float(tensor.item())
 
 
 def wrap(model: nn.Module, device: torch.device) -> nn.Module:

@@ -59,10 +59,11 @@ def plot_due(since_last_s: float, plot_cost_s: float) -> bool:
     return since_last_s > max(PLOT_EVERY_S, plot_cost_s / PLOT_SHARE)
 
 
-def epochs_within(minutes: float, per_epoch_s: float) -> int:
+def epochs_within(minutes: float, per_epoch_s: float, at_least: int = 1) -> int:
     """The epoch count whose end comes nearest ``minutes`` at ``per_epoch_s`` an epoch (at
-    least 1): a time-limited run ends within half an epoch of its budget, on average at it."""
-    return max(1, round(minutes * 60 / per_epoch_s))
+    least ``at_least``): a time-limited run ends within half an epoch of its budget, on
+    average at it."""
+    return max(at_least, round(minutes * 60 / per_epoch_s))
 
 
 def seed_everything(seed: int) -> None:
@@ -266,12 +267,21 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
     bn_batches = cached_batches(build_dataloader(
         TeaShootDataset(config.data, "train", config.imgsz, False, cache=config.cache),
         config.batch, workers=config.workers), config.precise_bn) if is_main else []
-    schedule = Schedule(optimizer, config, accumulate, warmup_iterations(config, len(loader)))
     grad_groups = gradient_groups(model)
     sigmas = train_set.info.eval_oks_sigmas
     stale = 0 if checkpoint is None else checkpoint["train_state"].get("stale_epochs", 0)
 
     fit_started = last_plot = time.time()
+    # seconds of the time budget used: by the run this one resumes, and since fit_started
+    spent_before = 0.0 if checkpoint is None else checkpoint["train_state"].get("elapsed_s", 0.0)
+
+    def budget_spent() -> float:
+        """Share of the time limit used so far (rank 0's clock on every rank)."""
+        elapsed = spent_before + time.time() - fit_started
+        return dist.broadcast_float(elapsed / (config.time_limit * 60))
+
+    schedule = Schedule(optimizer, config, accumulate, warmup_iterations(config, len(loader)),
+                        spent=budget_spent if config.time_limit else None)
     plot_cost = 0.0
     requested_epochs = config.epochs
     state = None
@@ -289,8 +299,8 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
             grad_groups=grad_groups, progress=progress and is_main, log=log)
         if config.time_limit:  # re-estimated each epoch (saved with the checkpoint)
             per_epoch = (time.time() - fit_started) / (epoch + 1 - start_epoch)
-            fits = start_epoch + max(epoch + 1 - start_epoch,
-                                     epochs_within(config.time_limit, per_epoch))
+            left_s = config.time_limit * 60 - spent_before - (time.time() - fit_started)
+            fits = epoch + 1 + epochs_within(left_s / 60, per_epoch, at_least=0)
             fits = dist.broadcast_int(min(requested_epochs, fits))
             if fits != config.epochs:
                 config.epochs = fits
@@ -319,7 +329,8 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
                 train_state={"model": unwrap(model).state_dict(),
                              "optimizer": optimizer.state_dict(),
                              "ema_updates": ema.updates if ema is not None else 0,
-                             "best_fitness": best_fitness, "stale_epochs": stale})
+                             "best_fitness": best_fitness, "stale_epochs": stale,
+                             "elapsed_s": spent_before + time.time() - fit_started})
             save_checkpoint(weights_dir / "last.pt", state)
             if improved and metrics:  # best.pt is for inference: no optimiser or raw weights
                 save_checkpoint(weights_dir / "best.pt", inference_state(state))

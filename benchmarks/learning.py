@@ -417,7 +417,8 @@ def plot_curves(rows: list[dict[str, Any]], path: Path) -> None:
             axis.set_xlabel(x_label, fontsize=8)
             axis.tick_params(labelsize=7)
             axis.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=7)
+    if axes[0][0].get_legend_handles_labels()[0]:  # a peer under a time limit has no curve
+        axes[0][0].legend(fontsize=7)
     figure.tight_layout()
     figure.savefig(path, dpi=100)
     plt.close(figure)

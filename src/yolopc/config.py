@@ -38,8 +38,8 @@ class TrainConfig:
     time_limit: float = 0.0
     """Minutes of training (0: no limit; a resumed run counts the minutes already spent). After
     every epoch the epoch count is set to the one whose end comes nearest the limit at the mean
-    epoch time so far (never above ``epochs``), and the learning rate decays with the share of
-    the minutes spent, every iteration, so that it runs to its end with the budget."""
+    epoch time so far (never above ``epochs``), so the learning-rate schedule still runs to its
+    end."""
     # optimisation (yolopc.engine.optim): optimizer is auto, SGD or AdamW. The defaults are
     # the winners of the learning harness (docs/learning.md); recipe=yolov7 restores YOLOv7's.
     optimizer: str = "auto"

@@ -67,10 +67,6 @@ def test_time_limit_shortens_the_run_and_still_writes_best(dataset, tmp_path):
     train_args = load_checkpoint(run / "weights" / "last.pt")["train_args"]
     assert train_args["epochs"] == 1
     assert train_args["optimizer"] == "AdamW"
-    # the budget is spent from the first batch on, so the rate has decayed to lr0 * lrf
-    # (an epoch-driven decay would still be at lr0 in epoch 0)
-    lr = float(next(csv.DictReader(rows))["lr"])
-    assert 0 < lr <= train_args["lr0"] * train_args["lrf"]
     best = load_checkpoint(run / "weights" / "best.pt")
     assert "train_state" not in best and best["epoch"] == 0
 

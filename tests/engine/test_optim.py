@@ -67,15 +67,3 @@ def test_warm_up_never_takes_the_last_epoch_and_can_be_off():
     assert "momentum" not in schedule.optimizer.param_groups[0]
     assert isinstance(schedule.optimizer, torch.optim.AdamW)
 
-
-def test_a_time_budget_drives_the_decay_every_iteration():
-    spent = [0.0]
-    schedule = _schedule(optimizer="AdamW", lr0=0.004, warmup_epochs=0, epochs=300,
-                         schedule="linear", lrf=0.01)
-    schedule.spent = lambda: spent[0]
-    for share, factor in [(0.0, 1.0), (0.5, 1 - 0.5 * 0.99), (0.999, 1 - 0.999 * 0.99),
-                          (1.3, 0.01)]:
-        spent[0] = share
-        schedule(0, 7)  # the epoch no longer matters, only the budget spent
-        rates = [g["lr"] for g in schedule.optimizer.param_groups]
-        assert rates == pytest.approx([0.004 * factor] * 3), share

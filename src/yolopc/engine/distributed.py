@@ -71,15 +71,6 @@ def broadcast_int(value: int) -> int:
     return int(tensor.item())
 
 
-def broadcast_float(value: float) -> float:
-    """Rank 0's ``value`` on every rank (e.g. the share of a time budget spent)."""
-    if not torch_dist.is_initialized():
-        return value
-    tensor = torch.tensor([float(value)], dtype=torch.float64)
-    torch_dist.broadcast(tensor, src=0)
-    return float(tensor.item())
-
-
 def wrap(model: nn.Module, device: torch.device) -> nn.Module:
     """The model wrapped in DDP when distributed (SyncBatchNorm across ranks), else itself."""
     if not is_distributed():

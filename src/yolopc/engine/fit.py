@@ -272,16 +272,9 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
     stale = 0 if checkpoint is None else checkpoint["train_state"].get("stale_epochs", 0)
 
     fit_started = last_plot = time.time()
-    # seconds of the time budget used: by the run this one resumes, and since fit_started
+    # seconds of the time limit used by the run this one resumes (fit_started counts the rest)
     spent_before = 0.0 if checkpoint is None else checkpoint["train_state"].get("elapsed_s", 0.0)
-
-    def budget_spent() -> float:
-        """Share of the time limit used so far (rank 0's clock on every rank)."""
-        elapsed = spent_before + time.time() - fit_started
-        return dist.broadcast_float(elapsed / (config.time_limit * 60))
-
-    schedule = Schedule(optimizer, config, accumulate, warmup_iterations(config, len(loader)),
-                        spent=budget_spent if config.time_limit else None)
+    schedule = Schedule(optimizer, config, accumulate, warmup_iterations(config, len(loader)))
     plot_cost = 0.0
     requested_epochs = config.epochs
     state = None

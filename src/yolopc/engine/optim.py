@@ -10,10 +10,9 @@ are dominated by the backbone, and yolo-pc-n learns faster at
 ``AUTO_ADAMW_LR`` than at Ultralytics' ``0.002 * 5 / (4 + nc)`` (0.00167 for two classes;
 ``optimizer=AdamW lr0=0.00167 momentum=0.9 warmup_bias_lr=0`` gives Ultralytics' rule).
 
-The rate decays from ``lr0`` to ``lr0 * lrf`` (linear or cosine) by epoch, or, in a run with a
-time limit, by the share of the budget spent, every iteration: the decay then ends with the
-budget however the machine's speed drifts, instead of following an epoch count that is
-re-estimated as the run goes (measured in ``docs/learning.md``, R19).
+The rate decays from ``lr0`` to ``lr0 * lrf`` (linear or cosine) by epoch, also in a run with
+a time limit, whose epoch count is re-estimated as it goes: a decay by the share of the budget
+spent, every iteration, learned less in 5 minutes (``docs/learning.md``, R19).
 
 Warm-up (YOLOv5 / Ultralytics): over the first ``warmup_epochs`` (never the last epoch) the
 learning rate of weights rises from 0 and that of biases falls from ``warmup_bias_lr`` to
@@ -24,7 +23,6 @@ ramps from 1 batch to the nominal ``nbs / batch`` so the first updates come soon
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -89,12 +87,7 @@ def build_optimizer(model: nn.Module, config: TrainConfig, accumulate: int
 
 def lr_factor(config: TrainConfig, epoch: float) -> float:
     """Learning-rate multiplier at ``epoch``: from 1 down to ``lrf`` at the last epoch."""
-    return decay(config, epoch / max(config.epochs, 1))
-
-
-def decay(config: TrainConfig, x: float) -> float:
-    """Learning-rate multiplier with a share ``x`` of the run done: 1 at 0, ``lrf`` from 1 on."""
-    x = min(max(x, 0.0), 1.0)
+    x = min(epoch / max(config.epochs, 1), 1.0)
     if config.schedule == "cosine":
         return ((1 - math.cos(math.pi * x)) / 2) * (config.lrf - 1) + 1
     if config.schedule == "linear":
@@ -111,21 +104,17 @@ def warmup_iterations(config: TrainConfig, batches_per_epoch: int) -> int:
 @dataclass
 class Schedule:
     """Sets the learning rate and momentum of every iteration and says how many batches the
-    next optimiser step accumulates. ``nominal``: batches per step after warm-up; ``spent``:
-    when given, returns the share of a time budget used so far, and the rate decays with it
-    instead of with the epoch."""
+    next optimiser step accumulates. ``nominal``: batches per step after warm-up."""
 
     optimizer: torch.optim.Optimizer
     config: TrainConfig
     nominal: int
     warmup: int
-    spent: Callable[[], float] | None = None
 
     def __call__(self, epoch: int, iteration: int) -> int:
         """Apply the rates of global ``iteration`` (in ``epoch``); returns the accumulation."""
         config = self.config
-        factor = decay(config, self.spent()) if self.spent else lr_factor(config, epoch)
-        target = config.lr0 * factor
+        target = config.lr0 * lr_factor(config, epoch)
         warming = iteration <= self.warmup and self.warmup > 0
         xp = [0, self.warmup]
         for group in self.optimizer.param_groups:

@@ -66,4 +66,3 @@ def test_warm_up_never_takes_the_last_epoch_and_can_be_off():
     assert schedule(0, 0) == 4
     assert "momentum" not in schedule.optimizer.param_groups[0]
     assert isinstance(schedule.optimizer, torch.optim.AdamW)
-

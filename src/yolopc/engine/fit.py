@@ -267,6 +267,7 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
     bn_batches = cached_batches(build_dataloader(
         TeaShootDataset(config.data, "train", config.imgsz, False, cache=config.cache),
         config.batch, workers=config.workers), config.precise_bn) if is_main else []
+    schedule = Schedule(optimizer, config, accumulate, warmup_iterations(config, len(loader)))
     grad_groups = gradient_groups(model)
     sigmas = train_set.info.eval_oks_sigmas
     stale = 0 if checkpoint is None else checkpoint["train_state"].get("stale_epochs", 0)
@@ -274,7 +275,6 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
     fit_started = last_plot = time.time()
     # seconds of the time limit used by the run this one resumes (fit_started counts the rest)
     spent_before = 0.0 if checkpoint is None else checkpoint["train_state"].get("elapsed_s", 0.0)
-    schedule = Schedule(optimizer, config, accumulate, warmup_iterations(config, len(loader)))
     plot_cost = 0.0
     requested_epochs = config.epochs
     state = None

@@ -291,8 +291,9 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
             amp=config.amp, clip_grad=config.clip_grad, first_iteration=epoch * len(loader),
             grad_groups=grad_groups, progress=progress and is_main, log=log)
         if config.time_limit:  # re-estimated each epoch (saved with the checkpoint)
-            per_epoch = (time.time() - fit_started) / (epoch + 1 - start_epoch)
-            left_s = config.time_limit * 60 - spent_before - (time.time() - fit_started)
+            ran_s = time.time() - fit_started
+            per_epoch = ran_s / (epoch + 1 - start_epoch)
+            left_s = config.time_limit * 60 - spent_before - ran_s
             fits = epoch + 1 + epochs_within(left_s / 60, per_epoch, at_least=0)
             fits = dist.broadcast_int(min(requested_epochs, fits))
             if fits != config.epochs:

@@ -99,12 +99,16 @@ class ModelConfig:
     stem: str = "reorg"
     channel_multiple: int = 8
     ghost_kernel: int = 5
+    stem_channels: tuple[int, ...] = ()
+    """Output channels of the stem and the stride-4 stage, as they are (not scaled by
+    ``width``); empty: ``BACKBONE_WIDTHS`` scaled like every other stage."""
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
         data["anchors"] = [list(a) for a in self.anchors]
         data["dsconv_chain"] = [list(pair) for pair in self.dsconv_chain]
+        data["stem_channels"] = list(self.stem_channels)
         return data
 
     @classmethod
@@ -118,6 +122,8 @@ class ModelConfig:
             values["anchors"] = tuple(tuple(float(v) for v in a) for a in values["anchors"])
         if "dsconv_chain" in values:
             values["dsconv_chain"] = tuple(tuple(pair) for pair in values["dsconv_chain"])
+        if "stem_channels" in values:
+            values["stem_channels"] = tuple(int(c) for c in values["stem_channels"])
         return cls(**values)
 
 
@@ -255,6 +261,12 @@ class YOLOPose(nn.Module):
         multiple = config.channel_multiple
         backbone_widths = tuple(scale_width(c, width, multiple)
                                 for c in BACKBONE_WIDTHS[:levels + 2])
+        if config.stem_channels:
+            if len(config.stem_channels) > 2 or min(config.stem_channels) < 1:
+                raise ValueError(f"stem_channels {list(config.stem_channels)}: give the "
+                                 "channels of the stem and of the stride-4 stage, e.g. [16, 32]")
+            early = len(config.stem_channels)
+            backbone_widths = tuple(config.stem_channels) + backbone_widths[early:]
         neck_widths = tuple(scale_width(c, width, multiple) for c in NECK_WIDTHS[:levels])
         chain_depth = scale_depth(4, config.depth)
         conv: ConvFactory = conv_factory(config.ghost, config.ghost_kernel)

@@ -78,13 +78,30 @@ def test_a_resumed_time_limited_run_counts_the_minutes_already_spent(dataset, tm
     checkpoint = load_checkpoint(last)
     assert checkpoint["train_state"]["elapsed_s"] > 0
     # as if interrupted after epoch 0 of a 5-epoch bound, with all 10 minutes spent
-    checkpoint["train_args"]["epochs"] = 5
+    checkpoint["train_state"]["epoch_bound"] = 5
     checkpoint["train_state"]["elapsed_s"] = 600.0
     save_checkpoint(last, checkpoint)
     fit(TrainConfig(resume=str(last)), progress=False)
     resumed = load_checkpoint(last)
     assert resumed["epoch"] == 1  # the one epoch it started, not the rest of the bound
     assert resumed["train_state"]["elapsed_s"] > 600.0
+
+
+def test_a_resumed_time_limited_run_may_use_time_left_up_to_the_epochs_asked_for(dataset,
+                                                                                   tmp_path):
+    """The epoch estimate saved before an interruption is not a cap: a resumed run that finds
+    time left trains on, up to the epochs asked for and never beyond them."""
+    run = fit(_config(dataset, tmp_path, "timed", epochs=1, time_limit=10, val=False),
+              progress=False)
+    last = run / "weights" / "last.pt"
+    checkpoint = load_checkpoint(last)
+    assert checkpoint["train_state"]["epoch_bound"] == 1
+    # as if 3 epochs were asked for and a slow first epoch estimated 1 within the 10 minutes
+    checkpoint["train_state"]["epoch_bound"] = 3
+    save_checkpoint(last, checkpoint)
+    fit(TrainConfig(resume=str(last)), progress=False)
+    resumed = load_checkpoint(last)
+    assert resumed["epoch"] == 2 and resumed["train_args"]["epochs"] == 3
 
 
 def _weights(path: Path) -> dict[str, torch.Tensor]:

@@ -105,7 +105,7 @@ def test_stem_and_channel_multiple_are_settings_that_old_configs_keep():
     from yolopc.models.yolo_pose import ModelConfig
 
     base = replace(preset("yolo-pc-n"), stem="reorg", channel_multiple=8, ghost_kernel=5,
-                   dsconv_chain=((2, 4),))
+                   dsconv_chain=((2, 4),), stem_channels=())
     old = base.to_dict()
     del old["stem"], old["channel_multiple"], old["ghost_kernel"]
     rebuilt = ModelConfig.from_dict(old)
@@ -132,6 +132,34 @@ def test_stem_and_channel_multiple_are_settings_that_old_configs_keep():
     assert cheap == {(3, 3)}
     assert {m.cheap.conv.kernel_size for m in narrow.modules() if isinstance(m, GhostConv)} == {
         (5, 5)}
+
+
+def test_stem_channels_set_the_two_high_resolution_widths_and_old_configs_keep_them():
+    """``stem_channels`` (stem, stride-4 stage) are taken as they are, not scaled; the later
+    stages, the neck and the head keep their scaled widths; an older config without the key
+    rebuilds the scaled widths; a wrong length is refused with the setting's name."""
+    from dataclasses import replace
+
+    from yolopc.models.yolo_pose import ModelConfig
+
+    base = replace(preset("yolo-pc-n"), stem_channels=())
+    slim = replace(base, stem_channels=(16, 32))
+    wide, narrow = YOLOPose(base), YOLOPose(slim).eval()
+    assert narrow.backbone.stem[0].conv.out_channels == 16
+    assert [_out_channels(stage) for stage in narrow.backbone.stages] == [32, 80, 160, 240]
+    assert [_out_channels(stage) for stage in wide.backbone.stages] == [40, 80, 160, 240]
+    assert wide.backbone.stem[0].conv.out_channels == 24
+    assert [c.in_channels for c in narrow.head.det] == [c.in_channels for c in wide.head.det]
+    with torch.no_grad():
+        outputs = narrow(torch.rand(1, 3, 128, 128))
+    assert [tuple(o.shape) for o in outputs] == [(1, 3, 128 // s, 128 // s, 25)
+                                                for s in (8, 16, 32)]
+    assert ModelConfig.from_dict(slim.to_dict()) == slim
+    old = slim.to_dict()
+    del old["stem_channels"]
+    assert ModelConfig.from_dict(old) == base
+    with pytest.raises(ValueError, match="stem_channels"):
+        YOLOPose(replace(base, stem_channels=(16, 32, 64)))
 
 
 def test_unknown_preset_lists_the_choices():

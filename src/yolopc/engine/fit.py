@@ -276,9 +276,12 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
     # seconds of the time limit used by the run this one resumes (fit_started counts the rest)
     spent_before = 0.0 if checkpoint is None else checkpoint["train_state"].get("elapsed_s", 0.0)
     plot_cost = 0.0
-    requested_epochs = config.epochs
+    # A time-limited run re-estimates config.epochs (which the schedule reads) every epoch,
+    # never beyond the epochs asked for; a resumed run keeps that bound, not its last estimate.
+    requested_epochs = config.epochs if checkpoint is None else int(
+        checkpoint["train_state"].get("epoch_bound", config.epochs))
     state = None
-    for epoch in range(start_epoch, config.epochs):
+    for epoch in range(start_epoch, requested_epochs):
         started = time.time()
         seed_everything(config.seed + epoch)
         train_set.reseed(config.seed + epoch)
@@ -324,7 +327,8 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
                              "optimizer": optimizer.state_dict(),
                              "ema_updates": ema.updates if ema is not None else 0,
                              "best_fitness": best_fitness, "stale_epochs": stale,
-                             "elapsed_s": spent_before + time.time() - fit_started})
+                             "elapsed_s": spent_before + time.time() - fit_started,
+                             "epoch_bound": requested_epochs})
             save_checkpoint(weights_dir / "last.pt", state)
             if improved and metrics:  # best.pt is for inference: no optimiser or raw weights
                 save_checkpoint(weights_dir / "best.pt", inference_state(state))

@@ -37,8 +37,10 @@ took a third of a training step) and a stem of one strided 3x3 conv instead of R
 (``stem="conv"``, a quarter of the stem's FLOPs). These two made the network 1.2x faster in
 ONNX Runtime at the same accuracy. Its GhostConvs' cheap depthwise convs are 3 x 3 (GhostNet's
 d = 3) instead of 5 x 5 (``ghost_kernel``): the backward pass of 5 x 5 depthwise convs took a
-third of a training step's convolution time on a CPU. It keeps every module of the paper:
-GhostConv, DSConv, ELA-SPPCSPC and, for ``yolo-pc-n``, EIoU.
+third of a training step's convolution time on a CPU. ``stem_channels`` can narrow the stem
+and the stride-4 stage (ladder R20: 16 and 32 channels instead of 24 and 40 make an epoch 0.85x
+the time but learn less per epoch and per 5 minutes; not the default). It keeps every module
+of the paper: GhostConv, DSConv, ELA-SPPCSPC and, for ``yolo-pc-n``, EIoU.
 """
 
 from __future__ import annotations

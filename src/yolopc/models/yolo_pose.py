@@ -103,7 +103,8 @@ class ModelConfig:
     ghost_kernel: int = 5
     stem_channels: tuple[int, ...] = ()
     """Output channels of the stem and the stride-4 stage, as they are (not scaled by
-    ``width``); empty: ``BACKBONE_WIDTHS`` scaled like every other stage."""
+    ``width``; one value sets the stem's alone); empty: ``BACKBONE_WIDTHS`` scaled like every
+    other stage."""
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:

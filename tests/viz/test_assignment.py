@@ -1,4 +1,4 @@
-"""yolopc analyze assignment: the loss's targets, drawn and decoded back, for both assigners."""
+"""yolopc analyze assignment: the loss's targets, drawn and decoded back, for every assigner."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ def dataset(tmp_path_factory) -> Path:
     return root / "ds"
 
 
-@pytest.mark.parametrize("assigner", ["static", "simota"])
+@pytest.mark.parametrize("assigner", ["static", "simota", "tal"])
 def test_every_assigned_target_decodes_back_from_its_cell(dataset, tmp_path, capsys, assigner):
     out = tmp_path / "assignment.jpg"
     assert main(["analyze", "assignment", str(dataset), f"assigner={assigner}", "--imgsz",

@@ -40,13 +40,14 @@ from yolopc import schema
 from yolopc.losses.assigner import LevelAssignment, assign_targets
 from yolopc.losses.iou import IOU_KINDS, bbox_iou
 from yolopc.losses.simota import simota_assign
+from yolopc.losses.task_aligned import task_aligned_assign
 from yolopc.models.codec import decode_boxes, decode_keypoints
 
 if TYPE_CHECKING:
     from yolopc.models.yolo_pose import YOLOPose
 
 
-ASSIGNERS = ("static", "simota")
+ASSIGNERS = ("static", "simota", "tal")
 
 
 def default_balance(num_levels: int) -> list[float]:
@@ -85,7 +86,9 @@ class PoseCriterion:
         assigner: ``static``, YOLOv7-pose's rule (every cell near the centre with a fitting
             anchor, on every level: :func:`~yolopc.losses.assigner.assign_targets`), or
             ``simota``, YOLOv7's dynamic choice among those cells by the current predictions
-            (:func:`~yolopc.losses.simota.simota_assign`).
+            (:func:`~yolopc.losses.simota.simota_assign`), or ``tal``, the task-aligned choice
+            of TOOD and YOLOv8 among the cells inside each box
+            (:func:`~yolopc.losses.task_aligned.task_aligned_assign`).
         obj_target: the objectness target of an assigned prediction: ``box``, the box loss's
             similarity (YOLOv7: CIoU; for EIoU presets EIoU), or ``iou``, the plain IoU. EIoU's
             width and height penalties make it negative for most early predictions (at
@@ -201,6 +204,9 @@ class PoseCriterion:
             if self.assigner == "simota":
                 assignments = simota_assign(raw, boxes, classes, batch_idx, anchors,
                                             self.strides, self.num_classes, self.anchor_t)
+            elif self.assigner == "tal":
+                assignments = task_aligned_assign(raw, boxes, classes, batch_idx, anchors,
+                                                  self.strides, self.num_classes, self.anchor_t)
             else:
                 assignments = assign_targets(boxes, batch_idx, anchors, self.strides,
                                              [x.shape[2:4] for x in raw], self.anchor_t)

@@ -431,7 +431,12 @@ def _variants(texts: list[str]) -> list[tuple[str, dict[str, Any]]]:
     for text in texts:
         words = text.split()
         label = words[0] if words and "=" not in words[0] else " ".join(words)
-        variants.append((label, parse_overrides([w for w in words if "=" in w])))
+        settings = words[1:] if words and "=" not in words[0] else words
+        stray = [w for w in settings if "=" not in w]
+        if stray:
+            raise SystemExit(f"--variant {text!r}: {stray} are not key=value (the label is one "
+                             f"word, {label!r}; write e.g. '{label}-seed1 seed=1')")
+        variants.append((label, parse_overrides(settings)))
     return variants
 
 
@@ -505,6 +510,8 @@ def main() -> None:
         row = (run_peer(name, data, args, runs) if is_peer(name)
                else run_ours(name, label, overrides, data, args, runs))
         row["code"] = code_version()
+        if any(r["label"] == label for r in rows):
+            print(f"== {label} replaces the earlier run of that label in {args.out}", flush=True)
         rows = [r for r in rows if r["label"] != label] + [row]
         print(f"== {label}: {row['train_seconds']:.0f} s; test " + ", ".join(
             f"{key} {_cell(row['test'][key], key)}" for key in TEST_COLUMNS), flush=True)

@@ -77,6 +77,9 @@ class TrainConfig:
     """Re-fit the anchors when their best possible recall is below this (YOLOv5: 0.98); above
     1, always fit them to the training boxes."""
     assigner: str = "static"
+    """Which predictions learn each shoot: ``static`` (YOLOv7-pose's anchor and cell rule),
+    ``simota`` (YOLOv7's dynamic choice) or ``tal`` (task-aligned, as TOOD and YOLOv8); see
+    ``yolopc.losses.criterion``."""
     obj_target: str = "iou"
     gain_scaling: bool = False
     """YOLOv7's scaling of the loss gains by the number of levels, classes and image size:

@@ -162,6 +162,39 @@ def test_stem_channels_set_the_two_high_resolution_widths_and_old_configs_keep_t
         YOLOPose(replace(base, stem_channels=(16, 32, 64)))
 
 
+def test_backbone_chain_depths_set_each_stage_and_zero_drops_its_elan():
+    """``backbone_chain_depths`` sets the ELAN chain of the first stages as given (0: the stage
+    is its stride-2 conv alone), keeps the snake where the chain still has its conv, leaves the
+    other stages and the neck alone, and round-trips through a checkpoint's config."""
+    from dataclasses import replace
+
+    from yolopc.models.elan import ELAN
+    from yolopc.models.yolo_pose import ModelConfig
+
+    base = replace(preset("yolo-pc-n"), backbone_chain_depths=())
+    lean = replace(base, backbone_chain_depths=(0, 2, 1))
+    default, model = YOLOPose(base), YOLOPose(lean).eval()
+    assert [len(stage) for stage in model.backbone.stages] == [1, 2, 2, 2]
+    chains = [len(stage[1].chain) for stage in model.backbone.stages[1:]]
+    assert chains == [2, 1, 2]
+    assert [len(stage[1].chain) for stage in default.backbone.stages] == [2, 2, 2, 2]
+    assert isinstance(model.backbone.stages[2][1].chain[0], DSConv)  # the stride-16 snake
+    assert not any(isinstance(m, DSConv) for m in model.backbone.stages[2][1].chain[1:])
+    neck = [len(m.chain) for m in model.neck.modules() if isinstance(m, ELAN)]
+    assert neck == [len(m.chain) for m in default.neck.modules() if isinstance(m, ELAN)]
+    assert _params(model) < _params(default)
+    with torch.no_grad():
+        outputs = model(torch.rand(1, 3, 128, 128))
+    assert [tuple(o.shape) for o in outputs] == [(1, 3, 128 // s, 128 // s, 25)
+                                                for s in (8, 16, 32)]
+    assert ModelConfig.from_dict(lean.to_dict()) == lean
+    old = lean.to_dict()
+    del old["backbone_chain_depths"]
+    assert ModelConfig.from_dict(old) == base
+    with pytest.raises(ValueError, match="backbone_chain_depths"):
+        YOLOPose(replace(base, backbone_chain_depths=(1, 1, 1, 1, 1)))
+
+
 def test_unknown_preset_lists_the_choices():
     with pytest.raises(ValueError, match="yolo-pc-n"):
         preset("yolo-pc-xl")

@@ -105,6 +105,10 @@ class ModelConfig:
     """Output channels of the stem and the stride-4 stage, as they are (not scaled by
     ``width``; one value sets the stem's alone); empty: ``BACKBONE_WIDTHS`` scaled like every
     other stage."""
+    backbone_chain_depths: tuple[int, ...] = ()
+    """Convs in the ELAN chain of each backbone stage, stride 4 first, as they are (not scaled
+    by ``depth``); 0 leaves a stage its stride-2 conv alone; fewer values than stages set the
+    first ones; empty: every stage ``scale_depth(4, depth)`` like the neck."""
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -112,6 +116,7 @@ class ModelConfig:
         data["anchors"] = [list(a) for a in self.anchors]
         data["dsconv_chain"] = [list(pair) for pair in self.dsconv_chain]
         data["stem_channels"] = list(self.stem_channels)
+        data["backbone_chain_depths"] = list(self.backbone_chain_depths)
         return data
 
     @classmethod
@@ -127,6 +132,8 @@ class ModelConfig:
             values["dsconv_chain"] = tuple(tuple(pair) for pair in values["dsconv_chain"])
         if "stem_channels" in values:
             values["stem_channels"] = tuple(int(c) for c in values["stem_channels"])
+        if "backbone_chain_depths" in values:
+            values["backbone_chain_depths"] = tuple(int(d) for d in values["backbone_chain_depths"])
         return cls(**values)
 
 
@@ -182,9 +189,12 @@ def scale_depth(n: int, depth: float) -> int:
 
 
 class Backbone(nn.Module):
-    """``(B, 3, H, W) -> [P3, P4, P5, P6]`` features at strides 8, 16, 32, 64."""
+    """``(B, 3, H, W) -> [P3, P4, P5, P6]`` features at strides 8, 16, 32, 64.
 
-    def __init__(self, widths: tuple[int, ...], chain_depth: int, conv: ConvFactory,
+    ``chain_convs``: per stage, the factory of each conv of its ELAN chain (their number is the
+    chain's length; none: the stage is its stride-2 conv alone)."""
+
+    def __init__(self, widths: tuple[int, ...], conv: ConvFactory,
                  chain_convs: tuple[tuple[ConvFactory, ...], ...], stem: str = "reorg") -> None:
         super().__init__()
         if stem == "reorg":  # space to depth, then a 3x3 conv at half resolution
@@ -195,11 +205,11 @@ class Backbone(nn.Module):
             raise ValueError(f"stem {stem!r}: choose 'reorg' or 'conv'")
         self.stages = nn.ModuleList()
         for i, (c_in, c_out) in enumerate(zip(widths[:-1], widths[1:])):
-            self.stages.append(nn.Sequential(
-                conv(c_in, c_out, 3, 2),
-                ELAN(c_out, c_out, c_out // 2, c_out // 2, chain_depth, keep_all=False,
-                     conv=Conv, chain_convs=chain_convs[i]),
-            ))
+            blocks = [conv(c_in, c_out, 3, 2)]
+            if chain_convs[i]:
+                blocks.append(ELAN(c_out, c_out, c_out // 2, c_out // 2, len(chain_convs[i]),
+                                   keep_all=False, conv=Conv, chain_convs=chain_convs[i]))
+            self.stages.append(nn.Sequential(*blocks))
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         x = self.stem(x)
@@ -272,20 +282,25 @@ class YOLOPose(nn.Module):
             backbone_widths = tuple(config.stem_channels) + backbone_widths[early:]
         neck_widths = tuple(scale_width(c, width, multiple) for c in NECK_WIDTHS[:levels])
         chain_depth = scale_depth(4, config.depth)
+        stages = len(backbone_widths) - 1
+        given = config.backbone_chain_depths
+        if len(given) > stages or (given and min(given) < 0):
+            raise ValueError(f"backbone_chain_depths {list(given)}: give at most {stages} "
+                             "chain lengths of 0 or more, stride 4 first")
+        depths = tuple(given) + (chain_depth,) * (stages - len(given))
         conv: ConvFactory = conv_factory(config.ghost, config.ghost_kernel)
         snakes = dict(config.dsconv_chain) if config.dsconv else {}
         chain_convs = tuple(
-            tuple(DSConv if j < min(chain_depth, scale_depth(snakes[i], config.depth))
-                  else conv for j in range(chain_depth)) if i in snakes
-            else (conv,) * chain_depth
-            for i in range(len(backbone_widths) - 1)
+            tuple(DSConv if i in snakes and j < scale_depth(snakes[i], config.depth) else conv
+                  for j in range(depths[i]))
+            for i in range(stages)
         )
         attention = None
         if config.ela:
             def attention(channels: int) -> nn.Module:
                 return ELA(channels, config.ela_kernel, groups=config.ela_groups)
 
-        self.backbone = Backbone(backbone_widths, chain_depth, conv, chain_convs, config.stem)
+        self.backbone = Backbone(backbone_widths, conv, chain_convs, config.stem)
         self.neck = Neck(backbone_widths[2:], neck_widths, chain_depth, conv, attention)
         self.head = KeypointHead(tuple(2 * c for c in neck_widths), 3, config.num_classes,
                                  config.num_keypoints, strides, config.tower_depth)

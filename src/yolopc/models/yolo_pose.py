@@ -39,7 +39,9 @@ ONNX Runtime at the same accuracy. Its GhostConvs' cheap depthwise convs are 3 x
 d = 3) instead of 5 x 5 (``ghost_kernel``): the backward pass of 5 x 5 depthwise convs took a
 third of a training step's convolution time on a CPU. ``stem_channels`` can narrow the stem
 and the stride-4 stage (ladder R20: 16 and 32 channels instead of 24 and 40 make an epoch 0.85x
-the time but learn less per epoch and per 5 minutes; not the default). It keeps every module
+the time but learn less per epoch and per 5 minutes; not the default), and
+``backbone_chain_depths`` the ELAN chain of each backbone stage (R22: none at stride 4 makes
+an epoch 0.83x the time and learns less on every count; not the default). It keeps every module
 of the paper: GhostConv, DSConv, ELA-SPPCSPC and, for ``yolo-pc-n``, EIoU.
 """
 

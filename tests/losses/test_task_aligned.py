@@ -5,32 +5,15 @@ from __future__ import annotations
 import math
 
 import torch
+from assign_builders import GRIDS, NC, STRIDES, K, rows, zero_outputs
 
 from yolopc.losses.criterion import PoseCriterion
 from yolopc.losses.iou import bbox_iou
 from yolopc.losses.task_aligned import task_aligned_assign
 from yolopc.models.codec import decode_boxes
 
-STRIDES = (8, 16)
-GRIDS = [(8, 8), (4, 4)]  # a 64 x 64 input
-NC, K = 2, 6
 ANCHORS = torch.tensor([[[16.0, 16.0], [8.0, 24.0], [30.0, 30.0]],
                         [[16.0, 16.0], [32.0, 32.0], [40.0, 20.0]]])
-
-
-def zero_outputs(batch: int = 1) -> list[torch.Tensor]:
-    """Raw outputs that decode, at every cell, to an anchor-sized box centred in the cell."""
-    return [torch.zeros(batch, 3, h, w, 5 + NC + 3 * K) for h, w in GRIDS]
-
-
-def rows(assignments) -> list[tuple[int, ...]]:
-    """(level, image, anchor, grid_y, grid_x, target) of every assigned prediction."""
-    out = []
-    for level, found in enumerate(assignments):
-        stacked = torch.stack((found.image, found.anchor, found.grid_y, found.grid_x,
-                               found.target), 1)
-        out += [(level, *row) for row in stacked.tolist()]
-    return out
 
 
 def reference(raw, boxes, classes, batch_idx, topk, alpha=0.5, beta=6.0, anchor_t=4.0):

@@ -50,6 +50,21 @@ class LevelAssignment(NamedTuple):
 _OFFSETS = torch.tensor([[0, 0], [1, 0], [0, 1], [-1, 0], [0, -1]]) * NEIGHBOUR_OFFSET
 
 
+def split_by_level(level: Tensor, image: Tensor, anchor: Tensor, grid_y: Tensor, grid_x: Tensor,
+                   target: Tensor, anchors: Tensor, strides: Sequence[float] | Tensor
+                   ) -> list[LevelAssignment]:
+    """Chosen predictions of every level at once, ``(P,)`` int64 each with its ``level``, ->
+    one :class:`LevelAssignment` per level. ``anchors``: (L, A, 2) pixels."""
+    anchors = torch.as_tensor(anchors, dtype=torch.float32, device=level.device)
+    assignments = []
+    for i in range(len(anchors)):
+        on = level == i
+        assignments.append(LevelAssignment(
+            image=image[on], anchor=anchor[on], grid_y=grid_y[on], grid_x=grid_x[on],
+            target=target[on], anchor_wh=anchors[i, anchor[on]] / float(strides[i])))
+    return assignments
+
+
 def assign_targets(
     boxes: Tensor,
     batch_idx: Tensor,

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from yolopc.losses.assigner import LevelAssignment, assign_targets
+from yolopc.losses.assigner import LevelAssignment, assign_targets, split_by_level
 from yolopc.losses.iou import box_iou
 from yolopc.models.codec import decode_boxes
 
@@ -109,12 +109,5 @@ def simota_assign(
 
     picked = torch.cat(chosen_pred) if chosen_pred else p_level.new_zeros(0)
     picked_target = torch.cat(chosen_target) if chosen_target else p_level.new_zeros(0)
-    assignments = []
-    for i in range(len(raw)):
-        on_level = p_level[picked] == i
-        rows = picked[on_level]
-        assignments.append(LevelAssignment(
-            image=p_image[rows], anchor=p_anchor[rows], grid_y=p_y[rows], grid_x=p_x[rows],
-            target=picked_target[on_level],
-            anchor_wh=anchors.to(device)[i, p_anchor[rows]] / float(strides[i])))
-    return assignments
+    return split_by_level(p_level[picked], p_image[picked], p_anchor[picked], p_y[picked],
+                          p_x[picked], picked_target, anchors.to(device), strides)

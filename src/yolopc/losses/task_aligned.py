@@ -27,7 +27,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from yolopc.losses.assigner import LevelAssignment
+from yolopc.losses.assigner import LevelAssignment, split_by_level
 from yolopc.losses.iou import bbox_iou
 from yolopc.models.codec import decode_boxes
 
@@ -87,13 +87,7 @@ def task_aligned_assign(
         keep = _top_per_group(torch.unique(keys, dim=0, return_inverse=True)[1], iou, 1)
         level, image, anchor, grid_y, grid_x, target = (
             c[keep] for c in (level, image, anchor, grid_y, grid_x, target))
-    assignments = []
-    for i in range(len(raw)):
-        on = level == i
-        assignments.append(LevelAssignment(
-            image=image[on], anchor=anchor[on], grid_y=grid_y[on], grid_x=grid_x[on],
-            target=target[on], anchor_wh=anchors[i, anchor[on]] / float(strides[i])))
-    return assignments
+    return split_by_level(level, image, anchor, grid_y, grid_x, target, anchors, strides)
 
 
 def _candidates(x: Tensor, level: int, boxes: Tensor, classes: Tensor, batch_idx: Tensor,

@@ -27,6 +27,14 @@ def _out_channels(block: torch.nn.Module) -> int:
     return block[-1].out.conv.out_channels
 
 
+def _assert_three_levels(model: torch.nn.Module) -> None:
+    """A 128 px image gives three levels (strides 8, 16, 32) of 25 values a prediction."""
+    with torch.no_grad():
+        outputs = model(torch.rand(1, 3, 128, 128))
+    assert [tuple(o.shape) for o in outputs] == [(1, 3, 128 // s, 128 // s, 25)
+                                                for s in (8, 16, 32)]
+
+
 def _params(model: torch.nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
 
@@ -115,10 +123,7 @@ def test_stem_and_channel_multiple_are_settings_that_old_configs_keep():
     conv_stem = YOLOPose(replace(base, stem="conv")).eval()
     first = conv_stem.backbone.stem[0].conv
     assert (first.in_channels, first.stride) == (3, (2, 2))
-    with torch.no_grad():
-        outputs = conv_stem(torch.rand(1, 3, 128, 128))
-    assert [tuple(o.shape) for o in outputs] == [(1, 3, 128 // s, 128 // s, 25)
-                                                for s in (8, 16, 32)]
+    _assert_three_levels(conv_stem)
     wide = YOLOPose(replace(base, channel_multiple=16))
     narrow = YOLOPose(base)
     stage_widths = [[_out_channels(stage) for stage in m.backbone.stages] for m in (narrow, wide)]
@@ -150,10 +155,7 @@ def test_stem_channels_set_the_two_high_resolution_widths_and_old_configs_keep_t
     assert [_out_channels(stage) for stage in wide.backbone.stages] == [40, 80, 160, 240]
     assert wide.backbone.stem[0].conv.out_channels == 24
     assert [c.in_channels for c in narrow.head.det] == [c.in_channels for c in wide.head.det]
-    with torch.no_grad():
-        outputs = narrow(torch.rand(1, 3, 128, 128))
-    assert [tuple(o.shape) for o in outputs] == [(1, 3, 128 // s, 128 // s, 25)
-                                                for s in (8, 16, 32)]
+    _assert_three_levels(narrow)
     assert ModelConfig.from_dict(slim.to_dict()) == slim
     old = slim.to_dict()
     del old["stem_channels"]
@@ -183,10 +185,7 @@ def test_backbone_chain_depths_set_each_stage_and_zero_drops_its_elan():
     neck = [len(m.chain) for m in model.neck.modules() if isinstance(m, ELAN)]
     assert neck == [len(m.chain) for m in default.neck.modules() if isinstance(m, ELAN)]
     assert _params(model) < _params(default)
-    with torch.no_grad():
-        outputs = model(torch.rand(1, 3, 128, 128))
-    assert [tuple(o.shape) for o in outputs] == [(1, 3, 128 // s, 128 // s, 25)
-                                                for s in (8, 16, 32)]
+    _assert_three_levels(model)
     assert ModelConfig.from_dict(lean.to_dict()) == lean
     old = lean.to_dict()
     del old["backbone_chain_depths"]

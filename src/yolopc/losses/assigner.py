@@ -50,6 +50,14 @@ class LevelAssignment(NamedTuple):
 _OFFSETS = torch.tensor([[0, 0], [1, 0], [0, 1], [-1, 0], [0, -1]]) * NEIGHBOUR_OFFSET
 
 
+def anchor_fits(size: Tensor, anchor_wh: Tensor, anchor_t: float) -> Tensor:
+    """(A, N) whether each target fits each anchor: neither side more than ``anchor_t`` times,
+    or less than ``1 / anchor_t`` times, the anchor's. ``size``: (N, 2) and ``anchor_wh``:
+    (A, 2) target and anchor (w, h), in the same unit."""
+    ratio = size[None] / anchor_wh[:, None]  # (A, N, 2)
+    return torch.maximum(ratio, 1 / ratio).amax(dim=-1) < anchor_t
+
+
 def split_by_level(level: Tensor, image: Tensor, anchor: Tensor, grid_y: Tensor, grid_x: Tensor,
                    target: Tensor, anchors: Tensor, strides: Sequence[float] | Tensor
                    ) -> list[LevelAssignment]:
@@ -98,9 +106,7 @@ def assign_targets(
         centre = (boxes[:, :2] + boxes[:, 2:]) / (2 * stride)  # (N, 2) cells
         size = (boxes[:, 2:] - boxes[:, :2]) / stride  # (N, 2) cells
 
-        ratio = size[None] / level_anchors[:, None]  # (A, N, 2)
-        matched = torch.maximum(ratio, 1 / ratio).amax(dim=-1) < anchor_t  # (A, N)
-        anchor, target = matched.nonzero(as_tuple=True)
+        anchor, target = anchor_fits(size, level_anchors, anchor_t).nonzero(as_tuple=True)
 
         xy = centre[target]  # (P, 2), x first
         xy_from_far_edge = torch.tensor([width, height], device=device) - xy

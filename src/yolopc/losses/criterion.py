@@ -87,7 +87,7 @@ class PoseCriterion:
             anchor, on every level: :func:`~yolopc.losses.assigner.assign_targets`), or
             ``simota``, YOLOv7's dynamic choice among those cells by the current predictions
             (:func:`~yolopc.losses.simota.simota_assign`), or ``tal``, the task-aligned choice
-            of TOOD and YOLOv8 among the cells inside each box
+            of TOOD and YOLOv8 among the cells that can reach each box centre, on every level
             (:func:`~yolopc.losses.task_aligned.task_aligned_assign`).
         obj_target: the objectness target of an assigned prediction: ``box``, the box loss's
             similarity (YOLOv7: CIoU; for EIoU presets EIoU), or ``iou``, the plain IoU. EIoU's

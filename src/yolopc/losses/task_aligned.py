@@ -27,7 +27,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from yolopc.losses.assigner import LevelAssignment, split_by_level
+from yolopc.losses.assigner import LevelAssignment, anchor_fits, split_by_level
 from yolopc.losses.iou import bbox_iou
 from yolopc.models.codec import decode_boxes
 
@@ -99,9 +99,7 @@ def _candidates(x: Tensor, level: int, boxes: Tensor, classes: Tensor, batch_idx
     device = boxes.device
     cells = boxes / stride  # (N, 4) xyxy cells
     size = cells[:, 2:] - cells[:, :2]
-    ratio = size[None] / (anchors / stride)[:, None]  # (A, N, 2)
-    fits = torch.maximum(ratio, 1 / ratio).amax(dim=-1) < anchor_t  # (A, N)
-    anchor, target = fits.nonzero(as_tuple=True)
+    anchor, target = anchor_fits(size, anchors / stride, anchor_t).nonzero(as_tuple=True)
 
     centre = (cells[target, :2] + cells[target, 2:]) / 2  # (P, 2) x first
     fraction = centre - centre.floor()

@@ -117,8 +117,8 @@ class ModelConfig:
         data = asdict(self)
         data["anchors"] = [list(a) for a in self.anchors]
         data["dsconv_chain"] = [list(pair) for pair in self.dsconv_chain]
-        data["stem_channels"] = list(self.stem_channels)
-        data["backbone_chain_depths"] = list(self.backbone_chain_depths)
+        for name in _INT_TUPLES:
+            data[name] = list(getattr(self, name))
         return data
 
     @classmethod
@@ -132,11 +132,14 @@ class ModelConfig:
             values["anchors"] = tuple(tuple(float(v) for v in a) for a in values["anchors"])
         if "dsconv_chain" in values:
             values["dsconv_chain"] = tuple(tuple(pair) for pair in values["dsconv_chain"])
-        if "stem_channels" in values:
-            values["stem_channels"] = tuple(int(c) for c in values["stem_channels"])
-        if "backbone_chain_depths" in values:
-            values["backbone_chain_depths"] = tuple(int(d) for d in values["backbone_chain_depths"])
+        for name in _INT_TUPLES:
+            if name in values:
+                values[name] = tuple(int(v) for v in values[name])
         return cls(**values)
+
+
+_INT_TUPLES = ("stem_channels", "backbone_chain_depths")
+"""``ModelConfig`` fields that are flat tuples of ints (saved as lists)."""
 
 
 def _variant(name: str, ghost: bool, ela: bool, dsconv: bool, box_loss: str) -> ModelConfig:

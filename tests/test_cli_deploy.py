@@ -119,7 +119,12 @@ def test_int8_export_and_val_of_any_exported_model(setup, tmp_path, capsys):
                  "--val-ratio", "0"]) == 0
     assert main(["export", "--weights", str(weights), "--int8"]) == 2
     assert "--int8 needs --data" in capsys.readouterr().err
+    assert main(["export", "--weights", str(weights), "--int8-float", "neck"]) == 2
+    assert "add --int8" in capsys.readouterr().err
     out = tmp_path / "m.onnx"
+    assert main(["export", "--weights", str(weights), "--out", str(out), "--int8", "--data",
+                 str(tmp_path / "ds"), "--int8-float", "nek"]) == 2
+    assert "m.onnx: no module 'nek'" in capsys.readouterr().err
     assert main(["export", "--weights", str(weights), "--out", str(out), "--int8", "--data",
                  str(tmp_path / "ds"), "--calib-images", "2", "--calib-method", "minmax"]) == 0
     assert "m.int8.onnx" in capsys.readouterr().out and out.with_name("m.int8.onnx").is_file()

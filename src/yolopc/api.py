@@ -138,14 +138,17 @@ class YOLOPC:
     def export(self, format: str = "onnx", path: str | Path | None = None,
                imgsz: int | None = None, dynamic: bool = False, opset: int = 17,
                int8: bool = False, data: str | Path | None = None,
-               calib_images: int = 64) -> Path:
+               calib_images: int = 64, calib_method: str = "entropy",
+               reduce_range: bool = True, float_modules: tuple[str, ...] = ()) -> Path:
         """Write the network as ONNX (decoded head output; NMS stays outside) with the class
         names, keypoints, anchors and image size in its metadata. Default path: the
         checkpoint's, with ``.onnx``.
 
         With ``int8=True`` an int8 copy calibrated on ``calib_images`` train images of ``data``
-        is written beside it (``NAME.int8.onnx``, see :mod:`yolopc.export.quantize`), and its
-        path is returned."""
+        (ranges by ``calib_method``; 7-bit weights unless ``reduce_range=False``;
+        ``float_modules`` left float besides the head) is written
+        beside it (``NAME.int8.onnx``, see :mod:`yolopc.export.quantize`), and its path is
+        returned."""
         if format != "onnx":
             raise ValueError(f"unknown export format {format!r}; supported: onnx")
         if int8 and data is None:
@@ -160,4 +163,5 @@ class YOLOPC:
             return written
         from yolopc.export.quantize import quantize_onnx
 
-        return quantize_onnx(written, data, images=calib_images)
+        return quantize_onnx(written, data, images=calib_images, method=calib_method,
+                             reduce_range=reduce_range, float_modules=float_modules)

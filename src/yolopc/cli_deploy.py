@@ -121,9 +121,15 @@ def add_export(sub: argparse._SubParsersAction) -> None:
                    help="calibration images, spread over the split (default 64)")
     p.add_argument("--calib-split", default="train", choices=("train", "val", "test"),
                    help="split of --data to calibrate on (default train)")
-    p.add_argument("--calib-method", default="percentile",
-                   choices=("percentile", "minmax", "entropy"),
-                   help="activation ranges from the calibration images (default percentile)")
+    p.add_argument("--calib-method", default="entropy",
+                   choices=("entropy", "percentile", "minmax"),
+                   help="activation ranges from the calibration images (default entropy)")
+    p.add_argument("--int8-full-range", action="store_true",
+                   help="8-bit int8 weights, for CPUs with VNNI or ARM (default: 7-bit, which x86 "
+                        "CPUs without VNNI need to multiply without saturating)")
+    p.add_argument("--int8-float", nargs="+", default=[], metavar="MODULE",
+                   help="network modules the int8 model keeps float besides the head, e.g. "
+                        "neck, backbone.stem, backbone.stages.0")
     p.set_defaults(func=run_export)
 
 
@@ -132,8 +138,9 @@ def run_export(args: argparse.Namespace) -> int:
 
     if args.int8 and not args.data:
         raise ValueError("--int8 needs --data: a dataset whose images calibrate the int8 ranges")
-    if args.data and not args.int8:
-        raise ValueError("--data is for the int8 calibration; add --int8")
+    if (args.data or args.int8_full_range or args.int8_float) and not args.int8:
+        raise ValueError("--data, --int8-full-range and --int8-float are for the int8 model; "
+                         "add --int8")
     model = YOLOPC.load(args.weights)
     path = model.export(args.format, args.out, args.imgsz, dynamic=args.dynamic,
                         opset=args.opset)
@@ -142,7 +149,9 @@ def run_export(args: argparse.Namespace) -> int:
         from yolopc.export.quantize import quantize_onnx
 
         quantized = quantize_onnx(path, args.data, images=args.calib_images,
-                                  split=args.calib_split, method=args.calib_method)
+                                  split=args.calib_split, method=args.calib_method,
+                                  reduce_range=not args.int8_full_range,
+                                  float_modules=args.int8_float)
         print(f"wrote {quantized} ({quantized.stat().st_size / 2**20:.1f} MiB, int8, "
               f"{args.calib_images} calibration images from {args.calib_split}); its accuracy: "
               f"yolopc val --weights {quantized} --data {args.data} --split test")

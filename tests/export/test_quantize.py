@@ -17,6 +17,7 @@ from yolopc.export.quantize import (  # noqa: E402
     calibration_indices,
     chunk_size,
     int8_path,
+    module_prefix,
     quantize_onnx,
     quantized_nodes,
 )
@@ -31,7 +32,7 @@ def exported(tmp_path_factory, synthetic_dataset):
     root = tmp_path_factory.mktemp("quantize")
     model = YOLOPC.from_preset("yolo-pc-n")
     float_path = model.export(path=root / "m.onnx", imgsz=IMGSZ)
-    int8_file = quantize_onnx(float_path, synthetic_dataset, images=3, method="minmax")
+    int8_file = quantize_onnx(float_path, synthetic_dataset, images=3)  # entropy, 7-bit
     return float_path, int8_file, synthetic_dataset
 
 
@@ -73,6 +74,60 @@ def test_decoding_head_outputs_and_snake_sampling_stay_float(exported):
     output_convs = [node for node in quantized.node
                     if node.op_type == "Conv" and node.name.startswith("/model/head/det.")]
     assert output_convs and all(node.input[1] in float_weights for node in output_convs)
+
+
+def _int8_weights(path):
+    """Every int8 weight of a quantised model, flattened."""
+    from onnx import numpy_helper
+
+    graph = onnx.load(str(path)).graph
+    return np.concatenate([numpy_helper.to_array(init).ravel() for init in graph.initializer
+                           if init.data_type == onnx.TensorProto.INT8])
+
+
+def test_weights_keep_to_7_bits_unless_full_range_is_asked(exported):
+    # x86 CPUs without VNNI add two uint8 x int8 products in a saturating int16: 7-bit weights
+    # cannot overflow it; full-range weights can, and cost R17 3 to 11 points of box AP50
+    float_path, int8_file, root = exported
+    reduced = _int8_weights(int8_file)
+    assert reduced.min() >= -64 and reduced.max() <= 64 and np.abs(reduced).max() >= 60
+    assert json.loads(OnnxPoseModel(int8_file).metadata["quantization"])["reduce_range"] is True
+    full_file = quantize_onnx(float_path, root, out=float_path.with_name("full.int8.onnx"),
+                              images=3, method="minmax", reduce_range=False)
+    full = _int8_weights(full_file)
+    assert np.abs(full).max() >= 120  # each channel's largest weight takes the whole range
+    assert json.loads(OnnxPoseModel(full_file).metadata["quantization"])["reduce_range"] is False
+
+
+def test_modules_named_float_stay_float(exported):
+    float_path, _, root = exported
+    assert module_prefix("neck") == "/model/neck/"
+    assert module_prefix("backbone.stages.0") == "/model/backbone/stages.0/"
+    nodes = list(onnx.load(str(float_path)).graph.node)
+    default = set(quantized_nodes(nodes))
+    kept = set(quantized_nodes(nodes, ("neck", "backbone.stem")))
+    assert kept < default
+    assert {n for n in default - kept} == {n for n in default
+                                           if n.startswith(("/model/neck/",
+                                                            "/model/backbone/stem/"))}
+    assert any(n.startswith("/model/backbone/stages.0/") for n in kept)
+    with pytest.raises(ValueError, match="no module 'nek'"):
+        quantized_nodes(nodes, ("nek",))
+
+    int8_file = quantize_onnx(float_path, root, out=float_path.with_name("neck.int8.onnx"),
+                              images=3, method="minmax", float_modules=["neck"])
+    graph = onnx.load(str(int8_file)).graph
+    float_weights = {init.name for init in graph.initializer if init.data_type == 1}
+    convs = {node.name: node.input[1] for node in graph.node if node.op_type == "Conv"}
+    neck = [name for name in convs if name.startswith("/model/neck/")]
+    backbone = [name for name in convs if name.startswith("/model/backbone/")]
+    assert neck and all(convs[name] in float_weights for name in neck)
+    assert backbone and not any(convs[name] in float_weights for name in backbone)
+    notes = json.loads(OnnxPoseModel(int8_file).metadata["quantization"])
+    assert notes["float_modules"] == ["neck"]
+    with pytest.raises(ValueError, match=r"m\.onnx: no module 'nek'"):
+        quantize_onnx(float_path, root, out=float_path.with_name("x.onnx"), images=1,
+                      float_modules=["nek"])
 
 
 def test_quantising_twice_or_with_a_bad_method_is_refused(exported):

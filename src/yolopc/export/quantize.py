@@ -6,7 +6,16 @@
 Calibration images come from a split of a converted dataset, letterboxed exactly as the
 predictor does it (``TeaShootDataset`` without augmentation). The network's convolutions,
 activations, concatenations and pooling become int8 (QDQ format: per-channel int8 weights,
-uint8 activations, ranges from the calibration images, by default their 99.99th percentile).
+uint8 activations, ranges from the calibration images, by default by entropy: the range that
+loses the least of each tensor's histogram, clipping rare outliers).
+
+The weights use 7 of their 8 bits by default (``reduce_range``). On x86 CPUs without VNNI
+(AVX2, AVX-512 without VNNI) ONNX Runtime multiplies uint8 activations by int8 weights with
+``vpmaddubsw``, which adds two products into a saturating int16: full-range weights overflow
+it, and on the ladder's test split that cost R17's three seeds 3 to 11 points of box AP50
+(0.540 / 0.562 / 0.578 against float 0.610 / 0.675 / 0.610); with 7-bit weights they kept
+0.601 / 0.654 / 0.609. CPUs with VNNI (and ARM) do not saturate; ``reduce_range=False``
+(``--int8-full-range``) gives them the eighth bit.
 Three parts stay float32, where 8 bits of one range per tensor cannot hold what they compute:
 
 - the decoding at the end (grid offsets, anchors, pixels), so boxes and keypoints keep their
@@ -17,6 +26,11 @@ Three parts stay float32, where 8 bits of one range per tensor cannot hold what 
   split, float 34.1);
 - the DSConv sampling arithmetic (snake coordinates, gathers and interpolation): only the
   snake's convolutions are quantised.
+
+More parts can be left float by name (``float_modules``, e.g. ``neck`` or
+``backbone.stages.0``), at the cost of their int8 speed; which parts lose the most is a matter
+of the model and the image size (on the ladder, R17 trained at 320 and quantised at 640 lost
+its boxes in int8, and kept them with ``float_modules=["neck"]``).
 
 The output layout and metadata are those of the float model, with ``precision`` and
 ``quantization`` added.
@@ -44,14 +58,35 @@ CALIBRATION_METHODS = {"percentile": CalibrationMethod.Percentile,
 """``method`` names of :func:`quantize_onnx` -> ONNX Runtime's calibration methods."""
 
 
-def quantized_nodes(nodes: list[Any]) -> list[str]:
+def module_prefix(module: str) -> str:
+    """ONNX node-name prefix of a network module: ``neck`` -> ``/model/neck/``,
+    ``backbone.stages.0`` -> ``/model/backbone/stages.0/`` (an index stays with its list)."""
+    parts: list[str] = []
+    for word in module.strip(".").split("."):
+        if word.isdigit() and parts:
+            parts[-1] += f".{word}"
+        else:
+            parts.append(word)
+    return NETWORK_PREFIX + "".join(f"{part}/" for part in parts)
+
+
+def quantized_nodes(nodes: list[Any], float_modules: tuple[str, ...] = ()) -> list[str]:
     """Names of the ONNX nodes to quantise (see the module docstring for those left float).
 
     nodes: the graph's ``NodeProto`` list; names are the exporter's module paths, e.g.
     ``/model/backbone/stages.2/stages.2.1/chain.0/snake_x/Gather`` (sampling, float),
     ``/model/backbone/stages.2/stages.2.1/chain.0/snake_x/Conv_1`` (its weighing, int8) and
     ``/model/head/kpt.0/kpt.0.1/conv/Conv`` (the head, float).
+    float_modules: network modules also left float (``neck``, ``backbone.stem``, ...).
+
+    Raises:
+        ValueError: when a module of ``float_modules`` names no node of the graph.
     """
+    skipped = {module: module_prefix(module) for module in float_modules}
+    for module, prefix in skipped.items():
+        if not any(node.name.startswith(prefix) for node in nodes):
+            raise ValueError(f"no module {module!r} in the network (no ONNX node under "
+                             f"{prefix}); name one like neck, backbone.stem, backbone.stages.0")
     chosen = []
     for node in nodes:
         name = node.name
@@ -63,6 +98,8 @@ def quantized_nodes(nodes: list[Any]) -> list[str]:
                 continue  # the snake's own sampling arithmetic
         if name.startswith(NETWORK_PREFIX + "head/"):
             continue  # the head
+        if any(name.startswith(prefix) for prefix in skipped.values()):
+            continue  # asked for
         chosen.append(name)
     return chosen
 
@@ -129,7 +166,9 @@ def quantize_onnx(
     out: str | Path | None = None,
     images: int = CALIBRATION_IMAGES,
     split: str = "train",
-    method: str = "percentile",
+    method: str = "entropy",
+    reduce_range: bool = True,
+    float_modules: tuple[str, ...] | list[str] = (),
 ) -> Path:
     """Write an int8 copy of the yolopc ONNX file ``float_path``, calibrated on ``data``.
 
@@ -141,9 +180,16 @@ def quantize_onnx(
         images: how many calibration images, spread evenly over the split.
         split: the split to calibrate on (``train`` by default: never the test split you
             then judge the model on).
-        method: how activation ranges are read from the calibration images: ``percentile``
-            (99.99th, the default: on the ladder's test split box AP50 0.479 against 0.296 for
-            ``minmax``, float 0.492), ``minmax`` or ``entropy``.
+        method: how activation ranges are read from the calibration images: ``entropy`` (the
+            default), ``percentile`` (their 99.99th) or ``minmax``. On the ladder's test split
+            (7-bit weights, 64 images) entropy kept box AP50 of R17's three seeds within -0.03
+            to +0.015 of float and pose AP50 within 0.01, where the percentile lost up to 0.02
+            of each, and R16 0.576 of its float 0.625, where the percentile left 0.362 (0.598
+            with 16 images: the percentile's ranges depend on how many images it sees).
+        reduce_range: 7-bit weights (the default), which x86 CPUs without VNNI need to
+            multiply without saturating (module docstring); False for 8-bit weights on CPUs
+            with VNNI or ARM.
+        float_modules: network modules left float besides the head (module docstring).
 
     Returns:
         ``out`` as a Path, written atomically.
@@ -177,14 +223,18 @@ def quantize_onnx(
         prepared = Path(tmp) / "prepared.onnx"
         quant_pre_process(str(float_path), str(prepared), skip_symbolic_shape=True)
         graph = onnx.load(str(prepared), load_external_data=False).graph
-        network = quantized_nodes(list(graph.node))
+        try:
+            network = quantized_nodes(list(graph.node), tuple(float_modules))
+        except ValueError as error:
+            raise ValueError(f"{float_path}: {error}") from None
         if not network:
             raise ValueError(f"{float_path}: no network nodes named {NETWORK_PREFIX}...; export "
                              "it with `yolopc export`")
         quantized = Path(tmp) / "quantized.onnx"
         quantize_static(
             str(prepared), str(quantized), reader, quant_format=QuantFormat.QDQ,
-            per_channel=True, activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+            per_channel=True, reduce_range=reduce_range,
+            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
             calibrate_method=CALIBRATION_METHODS[method],
             nodes_to_quantize=network,
             extra_options={"CalibStridedMinMax": chunk_size(len(reader)),
@@ -195,7 +245,9 @@ def quantize_onnx(
             "precision": "int8",
             "quantization": json.dumps({
                 "tool": "onnxruntime.quantization.quantize_static", "format": "QDQ",
-                "weights": "int8 per channel", "activations": "uint8",
+                "weights": "int8 per channel" + (", 7-bit range" if reduce_range else ""),
+                "reduce_range": reduce_range, "activations": "uint8",
+                "float_modules": list(float_modules),
                 "calibration": method, "calibration_images": len(indices),
                 "calibration_split": split, "calibration_data": str(data),
                 "float_model": float_path.name}),

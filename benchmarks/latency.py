@@ -8,7 +8,8 @@ Rows, for every image size, in one process with the same thread count:
   :class:`~yolopc.inference.predictor.TorchBackend`, timing ``predictor(path)`` plus
   ``Results.to_dict()`` (which computes the pose lines and angles);
 - ``yolo-pc-n onnxruntime fp32`` and ``onnxruntime int8`` (int8 with ``--data``: ``yolopc
-  export --int8``, calibrated on 64 images of its train split);
+  export --int8``, calibrated on 64 images of its train split), and with ``--int8-float
+  MODULE ...`` also ``onnxruntime int8 float:MODULE+...``, those modules kept float;
 - Ultralytics ``yolov8n-pose`` and ``yolo26n-pose``, exported to ONNX by Ultralytics, float and
   int8 (its ``quantize=8`` ONNX Runtime path, calibrated on ``--data``), run through its own
   ``YOLO(onnx).predict(path)``, which reads, letterboxes, infers and runs its NMS.
@@ -79,7 +80,7 @@ class Row:
 
 
 def ours(work: Path, imgsz: int, threads: int, conf: float, weights: Path | None,
-         data: Path | None, split: str) -> list[Row]:
+         data: Path | None, split: str, int8_float: tuple[str, ...] = ()) -> list[Row]:
     """yolo-pc-n through the predictor: torch fp32 and bf16, ONNX Runtime float and int8."""
     import torch
 
@@ -107,6 +108,12 @@ def ours(work: Path, imgsz: int, threads: int, conf: float, weights: Path | None
     if data is not None:
         int8 = quantize_onnx(onnx_path, data)
         backends[f"{OURS} onnxruntime int8"] = (OnnxPoseModel(int8, threads=threads), int8)
+    if data is not None and int8_float:
+        kept = "+".join(int8_float)
+        int8 = quantize_onnx(onnx_path, data, out=work / f"{OURS}-{imgsz}-float-{kept}.int8.onnx",
+                             float_modules=int8_float)
+        backends[f"{OURS} onnxruntime int8 float:{kept}"] = (
+            OnnxPoseModel(int8, threads=threads), int8)
 
     def scorer(backend: Any) -> Callable[[], dict[str, Any]] | None:
         if data is None:
@@ -254,6 +261,8 @@ def main() -> None:
                         help="trained Ultralytics checkpoints, e.g. yolov8n-pose=best.pt")
     parser.add_argument("--data", type=Path, help="dataset: int8 calibration and accuracy")
     parser.add_argument("--split", default="test", help="split scored with --data (test)")
+    parser.add_argument("--int8-float", nargs="*", default=[], metavar="MODULE",
+                        help="also an int8 row with these modules kept float (e.g. neck)")
     parser.add_argument("--rss", action="store_true",
                         help="peak RSS of a fresh process per model and runtime")
     parser.add_argument("--out", type=Path, default=RESULTS / "latency.json")
@@ -273,7 +282,7 @@ def main() -> None:
         cv2.imwrite(str(image), scene.image, [cv2.IMWRITE_JPEG_QUALITY, 95])
         for imgsz in args.imgsz:
             found = [*ours(work, imgsz, args.threads, args.conf, args.weights, args.data,
-                           args.split),
+                           args.split, tuple(args.int8_float)),
                      *peers(work, imgsz, args.conf, tuple(args.peers), peer_weights, args.data,
                             args.split)]
             # Take turns, one block of runs per model, twice, keeping the better median, so a
@@ -314,21 +323,22 @@ def report(rows: list[dict[str, Any]], rss: list[dict[str, Any]],
     print(f"end-to-end latency per {args.image_size[0]}x{args.image_size[1]} JPEG, CPU, "
           f"{args.threads} threads, median of {args.runs} (better of 2 rounds)"
           + (f"; accuracy on {args.data} {args.split}" if args.data else ""))
-    header = f"{'model':32s} {'imgsz':>5s} {'median ms':>10s} {'min ms':>8s} {'vs v8n':>7s}"
+    header = f"{'model':40s} {'imgsz':>5s} {'median ms':>10s} {'min ms':>8s} {'vs v8n':>7s}"
     print(header + ("  " + " ".join(f"{m:>9s}" for m in METRICS) if args.data else ""))
     for row in rows:
         ratio = row["median_ms"] / reference[row["imgsz"]] if row["imgsz"] in reference else None
         row["ratio_to_yolov8n_pose_onnx"] = round(ratio, 3) if ratio else None
-        line = (f"{row['model']:32s} {row['imgsz']:5d} {row['median_ms']:10.1f} "
+        line = (f"{row['model']:40s} {row['imgsz']:5d} {row['median_ms']:10.1f} "
                 f"{row['min_ms']:8.1f} " + (f"{ratio:6.2f}x" if ratio else f"{'-':>7s}"))
         if args.data:
             line += "  " + " ".join(f"{row.get(m, float('nan')):9.3f}" for m in METRICS)
         print(line)
     for row in rows:  # int8 against our own float model: speed-up and accuracy cost
-        if row["model"] == f"{OURS} onnxruntime int8":
+        if row["model"].startswith(f"{OURS} onnxruntime int8"):
             base = ours_float[row["imgsz"]]
             row["speedup_vs_float"] = round(base["median_ms"] / row["median_ms"], 3)
-            print(f"{OURS} int8 at {row['imgsz']}: {row['speedup_vs_float']:.2f}x faster than "
+            kind = row["model"].removeprefix(f"{OURS} onnxruntime ")
+            print(f"{OURS} {kind} at {row['imgsz']}: {row['speedup_vs_float']:.2f}x faster than "
                   "its float ONNX" + ("".join(
                       f", {m} {row[m] - base[m]:+.3f}" for m in METRICS) if args.data else ""))
     if rss:

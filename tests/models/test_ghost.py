@@ -88,3 +88,21 @@ def test_conv_factory_switches_the_block() -> None:
     assert block(torch.randn(1, 16, 8, 8)).shape == (1, 32, 4, 4)
     assert conv_factory(False, cheap_kernel=3) is Conv
     assert conv_factory(True, cheap_kernel=3)(16, 32, 3).cheap.conv.kernel_size == (3, 3)
+
+
+@pytest.mark.parametrize("c2", [8, 9])
+def test_ghosts_read_the_intrinsic_maps_without_a_copy_when_c2_is_even(c2: int) -> None:
+    # the exported graph slices only where extra intrinsic maps exist (odd c2): a slice
+    # makes ONNX Runtime leave its blocked layout and come back, twice per GhostConv
+    onnx = pytest.importorskip("onnx")
+    import io
+
+    block = GhostConv(4, c2, 3).eval()
+    x = torch.randn(1, 4, 8, 8)
+    intrinsic = block.primary(x)
+    expected = torch.cat((intrinsic, block.cheap(intrinsic[:, : c2 // 2])), 1)
+    torch.testing.assert_close(block(x), expected)
+    buffer = io.BytesIO()
+    torch.onnx.export(block, (x,), buffer, opset_version=17, dynamo=False)
+    ops = [node.op_type for node in onnx.load_from_string(buffer.getvalue()).graph.node]
+    assert ("Slice" in ops) == (c2 % 2 == 1)

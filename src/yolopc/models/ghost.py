@@ -51,7 +51,10 @@ class GhostConv(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x: (B, c1, H, W) -> (B, c2, H / s, W / s): intrinsic maps, then their ghosts."""
         intrinsic = self.primary(x)
-        return torch.cat((intrinsic, self.cheap(intrinsic[:, : self.sources])), 1)
+        # an even c2 (ratio 2) has no extra maps: no slice, which ONNX Runtime's blocked
+        # (NCHWc) layout would have to leave and re-enter for
+        sources = intrinsic if intrinsic.shape[1] == self.sources else intrinsic[:, : self.sources]
+        return torch.cat((intrinsic, self.cheap(sources)), 1)
 
     def fuse(self) -> None:
         """Fold the BatchNorm of both convs into them (inference only)."""

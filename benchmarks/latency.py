@@ -8,8 +8,9 @@ Rows, for every image size, in one process with the same thread count:
   :class:`~yolopc.inference.predictor.TorchBackend`, timing ``predictor(path)`` plus
   ``Results.to_dict()`` (which computes the pose lines and angles);
 - ``yolo-pc-n onnxruntime fp32`` and ``onnxruntime int8`` (int8 with ``--data``: ``yolopc
-  export --int8``, calibrated on 64 images of its train split), and with ``--int8-float
-  MODULE ...`` also ``onnxruntime int8 float:MODULE+...``, those modules kept float;
+  export --int8``: calibrated on 64 images of its train split, the neck float), and with
+  ``--int8-float MODULE ...`` also ``onnxruntime int8 float:MODULE+...`` with those modules
+  kept float instead (``none``: the whole network but the head in int8);
 - Ultralytics ``yolov8n-pose`` and ``yolo26n-pose``, exported to ONNX by Ultralytics, float and
   int8 (its ``quantize=8`` ONNX Runtime path, calibrated on ``--data``), run through its own
   ``YOLO(onnx).predict(path)``, which reads, letterboxes, infers and runs its NMS.
@@ -111,7 +112,7 @@ def ours(work: Path, imgsz: int, threads: int, conf: float, weights: Path | None
     if data is not None and int8_float:
         kept = "+".join(int8_float)
         int8 = quantize_onnx(onnx_path, data, out=work / f"{OURS}-{imgsz}-float-{kept}.int8.onnx",
-                             float_modules=int8_float)
+                             float_modules=() if int8_float == ("none",) else int8_float)
         backends[f"{OURS} onnxruntime int8 float:{kept}"] = (
             OnnxPoseModel(int8, threads=threads), int8)
 
@@ -262,7 +263,8 @@ def main() -> None:
     parser.add_argument("--data", type=Path, help="dataset: int8 calibration and accuracy")
     parser.add_argument("--split", default="test", help="split scored with --data (test)")
     parser.add_argument("--int8-float", nargs="*", default=[], metavar="MODULE",
-                        help="also an int8 row with these modules kept float (e.g. neck)")
+                        help="also an int8 row with these modules kept float instead of the "
+                             "neck (none: no module)")
     parser.add_argument("--rss", action="store_true",
                         help="peak RSS of a fresh process per model and runtime")
     parser.add_argument("--out", type=Path, default=RESULTS / "latency.json")

@@ -139,14 +139,14 @@ class YOLOPC:
                imgsz: int | None = None, dynamic: bool = False, opset: int = 17,
                int8: bool = False, data: str | Path | None = None,
                calib_images: int = 64, calib_method: str = "entropy",
-               reduce_range: bool = True, float_modules: tuple[str, ...] = ()) -> Path:
+               reduce_range: bool = True, float_modules: tuple[str, ...] | None = None) -> Path:
         """Write the network as ONNX (decoded head output; NMS stays outside) with the class
         names, keypoints, anchors and image size in its metadata. Default path: the
         checkpoint's, with ``.onnx``.
 
         With ``int8=True`` an int8 copy calibrated on ``calib_images`` train images of ``data``
         (ranges by ``calib_method``; 7-bit weights unless ``reduce_range=False``;
-        ``float_modules`` left float besides the head) is written
+        ``float_modules`` left float besides the head, None: the neck) is written
         beside it (``NAME.int8.onnx``, see :mod:`yolopc.export.quantize`), and its path is
         returned."""
         if format != "onnx":
@@ -161,7 +161,9 @@ class YOLOPC:
                               opset=opset)
         if not int8:
             return written
-        from yolopc.export.quantize import quantize_onnx
+        from yolopc.export.quantize import FLOAT_MODULES, quantize_onnx
 
+        if float_modules is None:
+            float_modules = FLOAT_MODULES
         return quantize_onnx(written, data, images=calib_images, method=calib_method,
                              reduce_range=reduce_range, float_modules=float_modules)

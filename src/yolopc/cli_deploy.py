@@ -127,10 +127,19 @@ def add_export(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--int8-full-range", action="store_true",
                    help="8-bit int8 weights, for CPUs with VNNI or ARM (default: 7-bit, which x86 "
                         "CPUs without VNNI need to multiply without saturating)")
-    p.add_argument("--int8-float", nargs="+", default=[], metavar="MODULE",
-                   help="network modules the int8 model keeps float besides the head, e.g. "
-                        "neck, backbone.stem, backbone.stages.0")
+    p.add_argument("--int8-float", nargs="+", metavar="MODULE",
+                   help="network modules the int8 model keeps float besides the head (default: "
+                        "neck; none for none), e.g. neck backbone.stem backbone.stages.0")
     p.set_defaults(func=run_export)
+
+
+def int8_float_modules(words: list[str] | None) -> tuple[str, ...]:
+    """``--int8-float`` words -> ``float_modules``: absent, the default; ``none``, none."""
+    from yolopc.export.quantize import FLOAT_MODULES
+
+    if words is None:
+        return FLOAT_MODULES
+    return () if words == ["none"] else tuple(words)
 
 
 def run_export(args: argparse.Namespace) -> int:
@@ -151,7 +160,7 @@ def run_export(args: argparse.Namespace) -> int:
         quantized = quantize_onnx(path, args.data, images=args.calib_images,
                                   split=args.calib_split, method=args.calib_method,
                                   reduce_range=not args.int8_full_range,
-                                  float_modules=args.int8_float)
+                                  float_modules=int8_float_modules(args.int8_float))
         print(f"wrote {quantized} ({quantized.stat().st_size / 2**20:.1f} MiB, int8, "
               f"{args.calib_images} calibration images from {args.calib_split}); its accuracy: "
               f"yolopc val --weights {quantized} --data {args.data} --split test")

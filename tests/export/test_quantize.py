@@ -39,12 +39,13 @@ def exported(tmp_path_factory, synthetic_dataset):
 def test_int8_model_sits_beside_the_float_one_with_its_metadata(exported):
     float_path, int8_file, _ = exported
     assert int8_file == int8_path(float_path) == float_path.with_name("m.int8.onnx")
-    assert int8_file.stat().st_size < 0.5 * float_path.stat().st_size  # int8 weights
+    assert int8_file.stat().st_size < 0.75 * float_path.stat().st_size  # backbone in int8
     float_model, int8_model = OnnxPoseModel(float_path), OnnxPoseModel(int8_file)
     assert float_model.metadata["precision"] == "fp32"
     assert int8_model.metadata["precision"] == "int8"
     notes = json.loads(int8_model.metadata["quantization"])
     assert notes["calibration_images"] == 3 and notes["calibration_split"] == "train"
+    assert notes["calibration"] == "entropy" and notes["float_modules"] == ["neck"]
     for key in ("class_names", "keypoint_names", "anchors", "strides", "imgsz", "model_config"):
         assert int8_model.metadata[key] == float_model.metadata[key]
     images = np.random.default_rng(0).random((2, 3, IMGSZ, IMGSZ), np.float32)
@@ -114,17 +115,20 @@ def test_modules_named_float_stay_float(exported):
     with pytest.raises(ValueError, match="no module 'nek'"):
         quantized_nodes(nodes, ("nek",))
 
-    int8_file = quantize_onnx(float_path, root, out=float_path.with_name("neck.int8.onnx"),
-                              images=3, method="minmax", float_modules=["neck"])
-    graph = onnx.load(str(int8_file)).graph
-    float_weights = {init.name for init in graph.initializer if init.data_type == 1}
-    convs = {node.name: node.input[1] for node in graph.node if node.op_type == "Conv"}
-    neck = [name for name in convs if name.startswith("/model/neck/")]
-    backbone = [name for name in convs if name.startswith("/model/backbone/")]
-    assert neck and all(convs[name] in float_weights for name in neck)
-    assert backbone and not any(convs[name] in float_weights for name in backbone)
+    # by default the neck stays float; named modules replace that choice
+    for int8_file, floats in ((exported[1], ("/model/neck/",)),
+                              (quantize_onnx(float_path, root, out=float_path.with_name("s.onnx"),
+                                             images=3, method="minmax",
+                                             float_modules=["backbone.stem"]),
+                               ("/model/backbone/stem/",))):
+        graph = onnx.load(str(int8_file)).graph
+        float_weights = {init.name for init in graph.initializer if init.data_type == 1}
+        convs = {node.name: node.input[1] for node in graph.node if node.op_type == "Conv"
+                 and node.name.startswith(("/model/backbone/", "/model/neck/"))}
+        kept = {name for name in convs if convs[name] in float_weights}
+        assert kept and kept == {name for name in convs if name.startswith(floats)}
     notes = json.loads(OnnxPoseModel(int8_file).metadata["quantization"])
-    assert notes["float_modules"] == ["neck"]
+    assert notes["float_modules"] == ["backbone.stem"]
     with pytest.raises(ValueError, match=r"m\.onnx: no module 'nek'"):
         quantize_onnx(float_path, root, out=float_path.with_name("x.onnx"), images=1,
                       float_modules=["nek"])

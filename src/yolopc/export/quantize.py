@@ -25,12 +25,14 @@ Three parts stay float32, where 8 bits of one range per tensor cannot hold what 
   and quantised they cost the keypoints most (APK 25.3 instead of 30.8 on the ladder's test
   split, float 34.1);
 - the DSConv sampling arithmetic (snake coordinates, gathers and interpolation): only the
-  snake's convolutions are quantised.
+  snake's convolutions are quantised;
+- by default the neck (``float_modules``; ``()`` quantises it too): its activations have the
+  widest and least predictable ranges. On the ladder's test split it gave back R17 seed 0 at
+  320 px 0.607 of float 0.610 box AP50 (0.581 with the neck in int8; seeds 1 and 2 and R16 the
+  same either way), and at 640 px, a size R17 was not trained at, 0.347 of 0.360 (0.076), for
+  a twentieth of int8's speed (1.08x against 1.14x float's speed at 320).
 
-More parts can be left float by name (``float_modules``, e.g. ``neck`` or
-``backbone.stages.0``), at the cost of their int8 speed; which parts lose the most is a matter
-of the model and the image size (on the ladder, R17 trained at 320 and quantised at 640 lost
-its boxes in int8, and kept them with ``float_modules=["neck"]``).
+``float_modules`` names network modules (``neck``, ``backbone.stem``, ``backbone.stages.0``).
 
 The output layout and metadata are those of the float model, with ``precision`` and
 ``quantization`` added.
@@ -49,6 +51,8 @@ from onnxruntime.quantization import CalibrationDataReader, CalibrationMethod
 
 CALIBRATION_IMAGES = 64
 """Default number of calibration images."""
+FLOAT_MODULES = ("neck",)
+"""Network modules the int8 model keeps float by default, besides the head."""
 NETWORK_PREFIX = "/model/"
 """Node names of the network inside :class:`~yolopc.export.onnx.DecodedOutput`; the others
 (the decoding) are left in float32."""
@@ -168,7 +172,7 @@ def quantize_onnx(
     split: str = "train",
     method: str = "entropy",
     reduce_range: bool = True,
-    float_modules: tuple[str, ...] | list[str] = (),
+    float_modules: tuple[str, ...] | list[str] = FLOAT_MODULES,
 ) -> Path:
     """Write an int8 copy of the yolopc ONNX file ``float_path``, calibrated on ``data``.
 
@@ -189,7 +193,8 @@ def quantize_onnx(
         reduce_range: 7-bit weights (the default), which x86 CPUs without VNNI need to
             multiply without saturating (module docstring); False for 8-bit weights on CPUs
             with VNNI or ARM.
-        float_modules: network modules left float besides the head (module docstring).
+        float_modules: network modules left float besides the head (module docstring;
+            default the neck, ``()`` for none).
 
     Returns:
         ``out`` as a Path, written atomically.

@@ -30,7 +30,7 @@ Three parts stay float32, where 8 bits of one range per tensor cannot hold what 
   widest and least predictable ranges. On the ladder's test split it gave back R17 seed 0 at
   320 px 0.607 of float 0.610 box AP50 (0.581 with the neck in int8; seeds 1 and 2 and R16 the
   same either way), and at 640 px, a size R17 was not trained at, 0.347 of 0.360 (0.076), for
-  a twentieth of int8's speed (1.08x against 1.14x float's speed at 320).
+  some of int8's speed (its network 1.09x float's speed at 320 px instead of 1.21x).
 
 ``float_modules`` names network modules (``neck``, ``backbone.stem``, ``backbone.stages.0``).
 

@@ -16,7 +16,8 @@ it, and on the ladder's test split that cost R17's three seeds 3 to 11 points of
 (0.540 / 0.562 / 0.578 against float 0.610 / 0.675 / 0.610); with 7-bit weights they kept
 0.601 / 0.654 / 0.609. CPUs with VNNI (and ARM) do not saturate; ``reduce_range=False``
 (``--int8-full-range``) gives them the eighth bit.
-Three parts stay float32, where 8 bits of one range per tensor cannot hold what they compute:
+
+These parts stay float32, where 8 bits of one range per tensor cannot hold what they compute:
 
 - the decoding at the end (grid offsets, anchors, pixels), so boxes and keypoints keep their
   pixel precision;

@@ -11,6 +11,7 @@ from yolopc import schema
 from yolopc.data.synth import synthesize
 from yolopc.inference.predictor import Predictor, find_depth, letterbox_image, read_camera
 from yolopc.inference.results import load_json_schema
+from yolopc.inference.sources import iter_frames
 from yolopc.inference.writer import PredictionWriter
 
 VALIDATOR = jsonschema.Draft202012Validator(load_json_schema())
@@ -202,3 +203,28 @@ def test_unsupported_dtypes_are_refused_with_a_reason(nano, tmp_path):
     onnx_file.write_bytes(b"")
     with pytest.raises(ValueError, match="precision it was exported in"):
         load_backend(onnx_file, dtype="bf16")
+
+
+def test_large_jpegs_decode_at_a_reduced_scale_and_results_stay_in_file_pixels(tmp_path):
+    # without kept images, a JPEG 8x the input size is decoded at 1/8 (libjpeg's DCT
+    # scaling); boxes, keypoints, image size and the depth map still refer to the file
+    box = (256, 192, 512, 448)  # on 8 x 8 blocks
+    path = tmp_path / "big.jpg"
+    cv2.imwrite(str(path), square_image(1024, 768, box), [cv2.IMWRITE_JPEG_QUALITY, 95])
+    cv2.imwrite(str(tmp_path / "big_depth.png"), np.full((768, 1024), 500, np.uint16))
+    frame = next(iter_frames([path], min_side=128))
+    assert frame.image.shape == (96, 128, 3) and frame.size == (1024, 768)
+    assert next(iter_frames([path], min_side=200)).image.shape == (192, 256, 3)  # 1/4
+    assert next(iter_frames([path])).image.shape == (768, 1024, 3)
+    camera = {"fx": 600.0, "fy": 600.0, "cx": 512.0, "cy": 384.0}
+    full, reduced = (Predictor(WhiteSquareBackend(128), keep_images=keep)(
+        path, depth=tmp_path, camera=camera)[0] for keep in (True, False))
+    assert full.original.shape == (768, 1024, 3) and reduced.original is None
+    for result in (full, reduced):
+        assert (result.width, result.height) == (1024, 768) and len(result) == 1
+        np.testing.assert_allclose(result.boxes[0], box, atol=8 + 1e-6)  # a letterbox pixel
+        x1, y1, x2, y2 = box
+        np.testing.assert_allclose(
+            result.keypoints[0, schema.KEYPOINT_INDEX["picking_point"], :2],
+            [(x1 + x2) / 2, y2], atol=8 + 1e-6)
+        assert result.to_dict()["shoots"][0]["picking_point_3d_mm"][2] == pytest.approx(500)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import cv2
@@ -29,6 +30,50 @@ def read_image(path: Path) -> np.ndarray:
     except OSError as error:
         raise ImageReadError(f"{path}: cannot read ({error.strerror})") from None
     return decode_image(data, str(path))
+
+
+JPEG_REDUCTIONS = {8: cv2.IMREAD_REDUCED_COLOR_8, 4: cv2.IMREAD_REDUCED_COLOR_4,
+                   2: cv2.IMREAD_REDUCED_COLOR_2}
+"""Scales at which libjpeg can decode a JPEG directly (its DCT scaling) -> OpenCV's flags."""
+
+
+def jpeg_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's header (nothing is decoded); None when not a JPEG."""
+    if not data.startswith(b"\xff\xd8"):
+        return None
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(io.BytesIO(data)) as header:
+            return header.size if header.format == "JPEG" else None
+    except (UnidentifiedImageError, OSError):
+        return None
+
+
+def read_image_at_least(path: Path, side: int) -> tuple[np.ndarray, tuple[int, int]]:
+    """Read an image whose long side need only be ``side`` pixels: a JPEG at least twice as
+    large is decoded at 1/2, 1/4 or 1/8 of its size (libjpeg's DCT scaling, which averages
+    blocks of pixels like an area resize, in a fraction of a full decode's time), keeping its
+    long side >= ``side``; other images are read whole.
+
+    Returns the (h, w, 3) uint8 BGR image and the file's own (width, height). Raises
+    :class:`ImageReadError` like :func:`read_image`.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as error:
+        raise ImageReadError(f"{path}: cannot read ({error.strerror})") from None
+    size = jpeg_size(data)
+    if size is not None:
+        for factor, flag in JPEG_REDUCTIONS.items():
+            if max(size) // factor >= side:
+                image = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
+                if image is not None:
+                    return image, size
+                break
+    image = decode_image(data, str(path))
+    return image, (image.shape[1], image.shape[0])
 
 
 def image_size(path: Path) -> tuple[int, int]:

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from yolopc.data.formats import IMAGE_SUFFIXES
-from yolopc.data.imageio import ImageReadError, read_image
+from yolopc.data.imageio import ImageReadError, read_image, read_image_at_least
 
 VIDEO_SUFFIXES: tuple[str, ...] = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg",
                                    ".wmv", ".webm")
@@ -30,7 +30,8 @@ class Frame:
 
     name: file path, or ``array_<i>`` for the i-th array; path: the file it came from (``None`` for
     arrays); frame: index within a video, else ``None``; image: (H, W, 3) uint8 BGR, ``None``
-    when ``error`` says why it could not be read.
+    when ``error`` says why it could not be read; size: the source's own (width, height), which
+    differs from the image's when a JPEG was decoded at a reduced scale (``None``: the image's).
     """
 
     name: str
@@ -38,6 +39,7 @@ class Frame:
     frame: int | None
     image: np.ndarray | None
     error: str | None = None
+    size: tuple[int, int] | None = None
 
 
 def expand_sources(sources: Iterable[Source]) -> list[Path | np.ndarray]:
@@ -117,8 +119,13 @@ def read_video(path: Path) -> Iterator[Frame]:
         yield Frame(str(path), path, None, None, f"{path}: the video holds no readable frame")
 
 
-def iter_frames(sources: Iterable[Source]) -> Iterator[Frame]:
-    """Frames of every source in order (see :func:`expand_sources`)."""
+def iter_frames(sources: Iterable[Source], min_side: int | None = None) -> Iterator[Frame]:
+    """Frames of every source in order (see :func:`expand_sources`).
+
+    min_side: the long side the caller needs; JPEG files at least twice as large are then
+    decoded at a reduced scale (:func:`~yolopc.data.imageio.read_image_at_least`), their
+    ``size`` the file's own. None: every image at full size.
+    """
     arrays = 0
     for item in expand_sources(sources):
         if isinstance(item, np.ndarray):
@@ -129,6 +136,10 @@ def iter_frames(sources: Iterable[Source]) -> Iterator[Frame]:
             yield from read_video(item)
         else:
             try:
-                yield Frame(str(item), item, None, read_image(item))
+                if min_side is None:
+                    yield Frame(str(item), item, None, read_image(item))
+                else:
+                    image, size = read_image_at_least(item, min_side)
+                    yield Frame(str(item), item, None, image, size=size)
             except ImageReadError as error:
                 yield Frame(str(item), item, None, None, str(error))

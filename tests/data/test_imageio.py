@@ -1,0 +1,42 @@
+"""Reading images: reduced-scale JPEG decoding and clear errors."""
+
+import cv2
+import numpy as np
+import pytest
+
+from yolopc.data.imageio import ImageReadError, jpeg_size, read_image, read_image_at_least
+
+
+def gradient(width: int, height: int) -> np.ndarray:
+    x = np.linspace(0, 255, width, dtype=np.float32)[None, :, None]
+    y = np.linspace(0, 255, height, dtype=np.float32)[:, None, None]
+    return np.broadcast_to((x + y) / 2, (height, width, 3)).astype(np.uint8)
+
+
+def test_a_large_jpeg_is_decoded_at_the_smallest_scale_that_keeps_the_side(tmp_path):
+    path = tmp_path / "photo.jpg"
+    cv2.imwrite(str(path), gradient(1280, 960), [cv2.IMWRITE_JPEG_QUALITY, 95])
+    assert jpeg_size(path.read_bytes()) == (1280, 960)
+    for side, shape in ((320, (240, 320, 3)), (321, (480, 640, 3)), (640, (480, 640, 3)),
+                        (641, (960, 1280, 3)), (160, (120, 160, 3)), (100, (120, 160, 3))):
+        image, size = read_image_at_least(path, side)
+        assert image.shape == shape and size == (1280, 960), side
+    # the reduced decode averages like an area resize of the full image
+    image, _ = read_image_at_least(path, 320)
+    area = cv2.resize(read_image(path), (320, 240), interpolation=cv2.INTER_AREA)
+    assert np.abs(image.astype(int) - area.astype(int)).mean() < 1.5
+
+
+def test_other_images_are_read_whole_and_bad_ones_named(tmp_path):
+    png = tmp_path / "photo.jpg"  # a PNG under a JPEG name: read by its content
+    cv2.imwrite(str(tmp_path / "p.png"), gradient(800, 600))
+    png.write_bytes((tmp_path / "p.png").read_bytes())
+    assert jpeg_size(png.read_bytes()) is None
+    image, size = read_image_at_least(png, 100)
+    assert image.shape == (600, 800, 3) and size == (800, 600)
+    broken = tmp_path / "broken.jpg"
+    broken.write_bytes(b"\xff\xd8\xff\xe0 not really a jpeg")
+    with pytest.raises(ImageReadError, match="broken.jpg: not a readable image"):
+        read_image_at_least(broken, 100)
+    with pytest.raises(ImageReadError, match="missing.jpg: cannot read"):
+        read_image_at_least(tmp_path / "missing.jpg", 100)

@@ -251,8 +251,8 @@ class Predictor:
     keep_images: keep each image in its ``Results`` (for plotting). Without them, a JPEG file
     at least twice the input size is decoded at 1/2, 1/4 or 1/8 scale (libjpeg's DCT scaling:
     a 1280 x 960 photo for a 320 px model in 4.3 ms instead of 6 ms plus a 1.6 ms resize; on
-    the ladder's test split the same box AP50 and APK to 0.001); results are in the file's
-    own pixels either way.
+    the ladder's test split box AP50 0.636 against 0.635, APK 30.87 against 30.90,
+    ``benchmarks/reduced_decode.py``); results are in the file's own pixels either way.
     """
 
     def __init__(self, backend: Backend, conf: float = 0.25, iou: float = 0.45,

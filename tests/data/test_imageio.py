@@ -40,3 +40,18 @@ def test_other_images_are_read_whole_and_bad_ones_named(tmp_path):
         read_image_at_least(broken, 100)
     with pytest.raises(ImageReadError, match="missing.jpg: cannot read"):
         read_image_at_least(tmp_path / "missing.jpg", 100)
+
+
+def test_a_turned_photo_keeps_the_size_of_its_whole_decode(tmp_path):
+    # a phone photo stored landscape with EXIF orientation 6 (turn 90 degrees): OpenCV turns
+    # it on decoding, so the reported size must be the turned one
+    from PIL import Image
+
+    path = tmp_path / "phone.jpg"
+    exif = Image.Exif()
+    exif[0x0112] = 6
+    Image.fromarray(gradient(1280, 960)).save(path, quality=95, exif=exif)
+    whole = read_image(path)
+    assert whole.shape[:2] == (1280, 960)
+    image, size = read_image_at_least(path, 320)
+    assert image.shape[:2] == (320, 240) and size == (960, 1280)

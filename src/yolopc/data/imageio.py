@@ -22,14 +22,16 @@ def decode_image(data: bytes, source: str) -> np.ndarray:
     return image
 
 
-def read_image(path: Path) -> np.ndarray:
-    """Read an image file as (H, W, 3) uint8 BGR, or raise :class:`ImageReadError`."""
-    path = Path(path)
+def _read_bytes(path: Path) -> bytes:
     try:
-        data = path.read_bytes()
+        return path.read_bytes()
     except OSError as error:
         raise ImageReadError(f"{path}: cannot read ({error.strerror})") from None
-    return decode_image(data, str(path))
+
+
+def read_image(path: Path) -> np.ndarray:
+    """Read an image file as (H, W, 3) uint8 BGR, or raise :class:`ImageReadError`."""
+    return decode_image(_read_bytes(Path(path)), str(path))
 
 
 JPEG_REDUCTIONS = {8: cv2.IMREAD_REDUCED_COLOR_8, 4: cv2.IMREAD_REDUCED_COLOR_4,
@@ -56,22 +58,23 @@ def read_image_at_least(path: Path, side: int) -> tuple[np.ndarray, tuple[int, i
     blocks of pixels like an area resize, in a fraction of a full decode's time), keeping its
     long side >= ``side``; other images are read whole.
 
-    Returns the (h, w, 3) uint8 BGR image and the file's own (width, height). Raises
-    :class:`ImageReadError` like :func:`read_image`.
+    Returns the (h, w, 3) uint8 BGR image and the (width, height) :func:`read_image` would
+    give (EXIF orientation applied, as OpenCV does). Raises :class:`ImageReadError` like
+    :func:`read_image`.
     """
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as error:
-        raise ImageReadError(f"{path}: cannot read ({error.strerror})") from None
+    data = _read_bytes(path)
     size = jpeg_size(data)
     if size is not None:
         for factor, flag in JPEG_REDUCTIONS.items():
             if max(size) // factor >= side:
                 image = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
-                if image is not None:
-                    return image, size
-                break
+                if image is None:
+                    break
+                stored = (-(-size[0] // factor), -(-size[1] // factor))  # libjpeg rounds up
+                if (image.shape[1], image.shape[0]) != stored:  # turned by its EXIF tag
+                    size = (size[1], size[0])
+                return image, size
     image = decode_image(data, str(path))
     return image, (image.shape[1], image.shape[0])
 

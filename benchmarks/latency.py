@@ -88,7 +88,7 @@ def ours(work: Path, imgsz: int, threads: int, conf: float, weights: Path | None
     from yolopc import YOLOPC
     from yolopc.data.dataset import TeaShootDataset, build_dataloader
     from yolopc.engine.evaluate import evaluate_backend
-    from yolopc.export.quantize import quantize_onnx
+    from yolopc.export.quantize import float_modules_from_words, quantize_onnx
     from yolopc.inference.onnx_runtime import OnnxPoseModel
     from yolopc.inference.predictor import Predictor, TorchBackend
 
@@ -112,7 +112,7 @@ def ours(work: Path, imgsz: int, threads: int, conf: float, weights: Path | None
     if data is not None and int8_float:
         kept = "+".join(int8_float)
         int8 = quantize_onnx(onnx_path, data, out=work / f"{OURS}-{imgsz}-float-{kept}.int8.onnx",
-                             float_modules=() if int8_float == ("none",) else int8_float)
+                             float_modules=float_modules_from_words(int8_float))
         backends[f"{OURS} onnxruntime int8 float:{kept}"] = (
             OnnxPoseModel(int8, threads=threads), int8)
 

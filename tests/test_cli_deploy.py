@@ -14,7 +14,6 @@ import pytest
 
 from yolopc import YOLOPC
 from yolopc.cli import main
-from yolopc.cli_deploy import int8_float_modules
 from yolopc.data.labelme import read_labelme
 from yolopc.data.synth import synthesize
 from yolopc.inference.results import load_json_schema
@@ -126,8 +125,6 @@ def test_int8_export_and_val_of_any_exported_model(setup, tmp_path, capsys):
     assert main(["export", "--weights", str(weights), "--out", str(out), "--int8", "--data",
                  str(tmp_path / "ds"), "--int8-float", "nek"]) == 2
     assert "m.onnx: no module 'nek'" in capsys.readouterr().err
-    assert int8_float_modules(None) == ("neck",) and int8_float_modules(["none"]) == ()
-    assert int8_float_modules(["neck", "backbone.stem"]) == ("neck", "backbone.stem")
     assert main(["export", "--weights", str(weights), "--out", str(out), "--int8", "--data",
                  str(tmp_path / "ds"), "--calib-images", "2", "--calib-method", "minmax"]) == 0
     assert "m.int8.onnx" in capsys.readouterr().out and out.with_name("m.int8.onnx").is_file()

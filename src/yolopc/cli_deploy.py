@@ -133,15 +133,6 @@ def add_export(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_export)
 
 
-def int8_float_modules(words: list[str] | None) -> tuple[str, ...]:
-    """``--int8-float`` words -> ``float_modules``: absent, the default; ``none``, none."""
-    from yolopc.export.quantize import FLOAT_MODULES
-
-    if words is None:
-        return FLOAT_MODULES
-    return () if words == ["none"] else tuple(words)
-
-
 def run_export(args: argparse.Namespace) -> int:
     from yolopc.api import YOLOPC
 
@@ -155,12 +146,12 @@ def run_export(args: argparse.Namespace) -> int:
                         opset=args.opset)
     print(f"wrote {path} ({path.stat().st_size / 2**20:.1f} MiB)")
     if args.int8:
-        from yolopc.export.quantize import quantize_onnx
+        from yolopc.export.quantize import float_modules_from_words, quantize_onnx
 
         quantized = quantize_onnx(path, args.data, images=args.calib_images,
                                   split=args.calib_split, method=args.calib_method,
                                   reduce_range=not args.int8_full_range,
-                                  float_modules=int8_float_modules(args.int8_float))
+                                  float_modules=float_modules_from_words(args.int8_float))
         print(f"wrote {quantized} ({quantized.stat().st_size / 2**20:.1f} MiB, int8, "
               f"{args.calib_images} calibration images from {args.calib_split}); its accuracy: "
               f"yolopc val --weights {quantized} --data {args.data} --split test")

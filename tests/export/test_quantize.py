@@ -16,6 +16,7 @@ from yolopc.export.quantize import (  # noqa: E402
     _Calibration,
     calibration_indices,
     chunk_size,
+    float_modules_from_words,
     int8_path,
     module_prefix,
     quantize_onnx,
@@ -132,6 +133,12 @@ def test_modules_named_float_stay_float(exported):
     with pytest.raises(ValueError, match=r"m\.onnx: no module 'nek'"):
         quantize_onnx(float_path, root, out=float_path.with_name("x.onnx"), images=1,
                       float_modules=["nek"])
+
+
+def test_int8_float_words_name_the_modules_none_or_the_default():
+    assert float_modules_from_words(None) == ("neck",)
+    assert float_modules_from_words(["none"]) == ()
+    assert float_modules_from_words(["neck", "backbone.stem"]) == ("neck", "backbone.stem")
 
 
 def test_quantising_twice_or_with_a_bad_method_is_refused(exported):

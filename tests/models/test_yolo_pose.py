@@ -35,6 +35,21 @@ def _assert_three_levels(model: torch.nn.Module) -> None:
                                                 for s in (8, 16, 32)]
 
 
+def _assert_field_round_trips(config, base, field: str, too_long: tuple[int, ...]) -> None:
+    """``config`` (``base`` with ``field`` set) survives a checkpoint's dict; a dict without the
+    field (an older checkpoint) rebuilds ``base``; ``too_long`` values for it are refused."""
+    from dataclasses import replace
+
+    from yolopc.models.yolo_pose import ModelConfig
+
+    assert ModelConfig.from_dict(config.to_dict()) == config
+    old = config.to_dict()
+    del old[field]
+    assert ModelConfig.from_dict(old) == base
+    with pytest.raises(ValueError, match=field):
+        YOLOPose(replace(base, **{field: too_long}))
+
+
 def _params(model: torch.nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
 
@@ -145,8 +160,6 @@ def test_stem_channels_set_the_two_high_resolution_widths_and_old_configs_keep_t
     rebuilds the scaled widths; a wrong length is refused with the setting's name."""
     from dataclasses import replace
 
-    from yolopc.models.yolo_pose import ModelConfig
-
     base = replace(preset("yolo-pc-n"), stem_channels=())
     slim = replace(base, stem_channels=(16, 32))
     wide, narrow = YOLOPose(base), YOLOPose(slim).eval()
@@ -156,12 +169,7 @@ def test_stem_channels_set_the_two_high_resolution_widths_and_old_configs_keep_t
     assert wide.backbone.stem[0].conv.out_channels == 24
     assert [c.in_channels for c in narrow.head.det] == [c.in_channels for c in wide.head.det]
     _assert_three_levels(narrow)
-    assert ModelConfig.from_dict(slim.to_dict()) == slim
-    old = slim.to_dict()
-    del old["stem_channels"]
-    assert ModelConfig.from_dict(old) == base
-    with pytest.raises(ValueError, match="stem_channels"):
-        YOLOPose(replace(base, stem_channels=(16, 32, 64)))
+    _assert_field_round_trips(slim, base, "stem_channels", (16, 32, 64))
 
 
 def test_backbone_chain_depths_set_each_stage_and_zero_drops_its_elan():
@@ -171,7 +179,6 @@ def test_backbone_chain_depths_set_each_stage_and_zero_drops_its_elan():
     from dataclasses import replace
 
     from yolopc.models.elan import ELAN
-    from yolopc.models.yolo_pose import ModelConfig
 
     base = replace(preset("yolo-pc-n"), backbone_chain_depths=())
     lean = replace(base, backbone_chain_depths=(0, 2, 1))
@@ -186,12 +193,7 @@ def test_backbone_chain_depths_set_each_stage_and_zero_drops_its_elan():
     assert neck == [len(m.chain) for m in default.neck.modules() if isinstance(m, ELAN)]
     assert _params(model) < _params(default)
     _assert_three_levels(model)
-    assert ModelConfig.from_dict(lean.to_dict()) == lean
-    old = lean.to_dict()
-    del old["backbone_chain_depths"]
-    assert ModelConfig.from_dict(old) == base
-    with pytest.raises(ValueError, match="backbone_chain_depths"):
-        YOLOPose(replace(base, backbone_chain_depths=(1, 1, 1, 1, 1)))
+    _assert_field_round_trips(lean, base, "backbone_chain_depths", (1, 1, 1, 1, 1))
 
 
 def test_unknown_preset_lists_the_choices():

@@ -63,6 +63,14 @@ CALIBRATION_METHODS = {"percentile": CalibrationMethod.Percentile,
 """``method`` names of :func:`quantize_onnx` -> ONNX Runtime's calibration methods."""
 
 
+def float_modules_from_words(words: list[str] | tuple[str, ...] | None) -> tuple[str, ...]:
+    """``--int8-float`` words -> ``float_modules``: absent, :data:`FLOAT_MODULES`; ``none``, no
+    module; else the modules named."""
+    if words is None:
+        return FLOAT_MODULES
+    return () if list(words) == ["none"] else tuple(words)
+
+
 def module_prefix(module: str) -> str:
     """ONNX node-name prefix of a network module: ``neck`` -> ``/model/neck/``,
     ``backbone.stages.0`` -> ``/model/backbone/stages.0/`` (an index stays with its list)."""

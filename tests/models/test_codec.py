@@ -209,3 +209,47 @@ def test_decode_traced_at_one_size_runs_at_another():
     for key in expected:
         torch.testing.assert_close(got[key], expected[key], rtol=0, atol=0)
 
+
+
+def rows_of(decoded: dict) -> torch.Tensor:
+    """decode's fields as the (B, N, NO) rows of the export layout."""
+    return torch.cat(
+        (decoded["boxes"], decoded["objectness"].unsqueeze(-1), decoded["class_scores"],
+         decoded["keypoints"].flatten(2)),
+        dim=-1,
+    )
+
+
+@pytest.mark.parametrize("num_classes,num_keypoints", [(2, 6), (1, 4)])
+def test_decode_rows_gives_decodes_numbers(num_classes, num_keypoints):
+    pose = PoseCodec(STRIDES, ANCHORS, num_classes, num_keypoints)
+    no = 5 + num_classes + 3 * num_keypoints
+    raw = [torch.randn(2, 3, 256 // s, 192 // s, no) * 3 for s in STRIDES]
+    maps = [x.permute(0, 1, 4, 2, 3) for x in raw]  # (B, A, NO, H, W), as YOLOPose.maps
+    expected, got = rows_of(pose.decode(raw)), pose.decode_rows(maps)
+    assert got.shape == (2, 3 * (32 * 24 + 16 * 12 + 8 * 6 + 4 * 3), no)
+    # pixels up to 4 x 925: float32 rounding of a different order of operations
+    torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-3)
+
+
+def test_decode_rows_hand_worked_values():
+    pose = codec()
+    raw = zeros(1, 128, 128)
+    raw[1][0, 2, 3, 5] = torch.tensor([0.0, 0.0, 0.0, 0.0, 0.0, 2.0, -2.0]
+                                      + [0.25, 1.0, 0.0] * 6)
+    maps = [x.permute(0, 1, 4, 2, 3) for x in raw]
+    row = pose.decode_rows(maps)[0, 3 * 16 * 16 + 2 * 8 * 8 + 3 * 8 + 5]
+    # centre ((0.5 * 2 - 0.5 + (5, 3)) * 16 = (88, 56); size (2 * 0.5)^2 * anchor (180, 137)
+    assert row[:4].tolist() == pytest.approx([88 - 90, 56 - 68.5, 88 + 90, 56 + 68.5])
+    assert row[4:7].tolist() == pytest.approx([0.5, 1 / (1 + math.exp(-2)), 1 / (1 + math.exp(2))])
+    # keypoint (0.25 * 2 - 0.5 + 5, 1 * 2 - 0.5 + 3) * 16 = (80, 72), no sigmoid on position
+    assert row[7:10].tolist() == pytest.approx([80.0, 72.0, 0.5])
+
+
+@pytest.mark.filterwarnings("ignore::FutureWarning", "ignore::torch.jit.TracerWarning")
+def test_decode_rows_traced_at_one_size_runs_at_another():
+    pose = codec()
+    traced = torch.jit.trace(lambda *maps: pose.decode_rows(list(maps)),
+                             tuple(x.permute(0, 1, 4, 2, 3) for x in randn(2, 128, 128)))
+    other = [x.permute(0, 1, 4, 2, 3) for x in randn(3, 192, 320)]
+    torch.testing.assert_close(traced(*other), pose.decode_rows(other), rtol=0, atol=0)

@@ -239,6 +239,18 @@ def test_fused_model_matches_unfused():
         assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)
 
 
+def test_channels_first_output_holds_the_same_numbers():
+    torch.manual_seed(0)
+    model = YOLOPose(preset("yolo-pc-n")).eval()
+    x = torch.rand(2, 3, 128, 192)
+    with torch.no_grad():
+        outputs, maps = model(x), model(x, channels_first=True)
+    no = 5 + model.config.num_classes + 3 * model.config.num_keypoints
+    for out, m, stride in zip(outputs, maps, model.strides.tolist()):
+        assert m.shape == (2, 3, no, 128 // stride, 192 // stride)
+        assert torch.equal(m.permute(0, 1, 3, 4, 2), out)
+
+
 def test_anchors_given_to_the_model_drive_decoding():
     model = YOLOPose(preset("yolo-pc-n")).eval()
     anchors = torch.arange(1, 19, dtype=torch.float32).view(3, 3, 2) * 5

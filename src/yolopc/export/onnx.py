@@ -46,8 +46,8 @@ class DecodedOutput(nn.Module):
 
     Per prediction: xyxy box pixels (4), objectness (1), class scores (C), then K x (x px, y px,
     conf), i.e. the concatenation of :meth:`PoseCodec.decode`'s boxes, objectness, class scores
-    and flattened keypoints. The anchors are read from the model's buffer at every call; decoding
-    runs in float32 whatever the network's dtype.
+    and flattened keypoints, computed by :meth:`PoseCodec.decode_rows`. The anchors are read
+    from the model's buffer at every call; decoding runs in float32 whatever the network's dtype.
     """
 
     def __init__(self, model: YOLOPose) -> None:
@@ -60,17 +60,9 @@ class DecodedOutput(nn.Module):
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """images: (B, 3, H, W) in 0-1, H and W multiples of 64 -> (B, N, 5 + C + 3K)."""
         codec = PoseCodec(self.strides, self.model.anchors, self.num_classes, self.num_keypoints)
-        raw = [r if r.dtype == torch.float32 else r.float() for r in self.model(images)]
-        out = codec.decode(raw)  # pixels in float32 whatever the network's dtype
-        return torch.cat(
-            (
-                out["boxes"],
-                out["objectness"].unsqueeze(-1),
-                out["class_scores"],
-                out["keypoints"].flatten(2),
-            ),
-            dim=-1,
-        )
+        maps = self.model(images, channels_first=True)  # (B, A, NO, H, W) per level
+        maps = [m if m.dtype == torch.float32 else m.float() for m in maps]
+        return codec.decode_rows(maps)  # pixels in float32 whatever the network's dtype
 
 
 def onnx_metadata(model: YOLOPose, imgsz: int, dynamic: bool, batch: int = 1) -> dict[str, str]:

@@ -165,6 +165,55 @@ class PoseCodec:
         return {key: torch.cat(values, dim=0 if values[0].ndim == 1 else 1)
                 for key, values in parts.items()}
 
+    def decode_rows(self, maps: Sequence[Tensor]) -> Tensor:
+        """Channel-first raw output -> one row per prediction, in few tensor operations.
+
+        The same numbers as :meth:`decode`'s ``boxes``, ``objectness``, ``class_scores`` and
+        flattened ``keypoints`` concatenated (to float rounding), in the same order, computed on
+        all channels at once: ``v = raw * k_raw + s * k_sig + s^2 * k_square + offset`` with
+        ``s = sigmoid(raw)`` and per-channel constants, then one (NO, NO) product that turns
+        centre and size into corners and the channels into the last axis. The form the ONNX
+        export uses: a dozen graph operations per level instead of forty, and no transpose.
+
+        Args:
+            maps: one (B, A, NO, H_l, W_l) tensor per level, in the order of ``strides``: the
+                head's raw output before its permute (``YOLOPose(images, channels_first=True)``).
+
+        Returns:
+            (B, N, NO): ``x1, y1, x2, y2`` pixels, objectness, ``nc`` class scores, then ``K``
+            times ``(x px, y px, conf)``.
+        """
+        if len(maps) != len(self.strides):
+            raise ValueError(f"expected {len(self.strides)} levels, got {len(maps)}")
+        no, first_keypoint = self.num_outputs, 5 + self.num_classes
+        # channel c's role; plain lists, so that the constants trace as constants
+        role = ["x", "y", "w", "h"] + ["score"] * (first_keypoint - 4) + ["kx", "ky", "score"] * (
+            self.num_keypoints)
+        grid_x = [float(r in ("x", "kx")) for r in role]
+        grid_y = [float(r in ("y", "ky")) for r in role]
+        # (cx, cy, w, h) -> (cx - w/2, cy - h/2, cx + w/2, cy + h/2); the other channels as they are
+        corners = [[float(i == j) for j in range(no)] for i in range(no)]
+        corners[0][:4], corners[1][:4] = [1.0, 0.0, 1.0, 0.0], [0.0, 1.0, 0.0, 1.0]
+        corners[2][:4], corners[3][:4] = [-0.5, 0.0, 0.5, 0.0], [0.0, -0.5, 0.0, 0.5]
+        columns = []
+        for level, (x, stride) in enumerate(zip(maps, self.strides)):
+            h, w = x.shape[3], x.shape[4]
+            # keypoints (k * 2 - 0.5 + grid) * stride; box centre (2 s - 0.5 + grid) * stride;
+            # box size (2 s)^2 * anchor; scores s
+            k_raw = [2 * stride if r in ("kx", "ky") else 0.0 for r in role]
+            k_sig = [2 * stride if r in ("x", "y") else float(r == "score") for r in role]
+            anchor_wh = self.anchors[level].to(x)  # (A, 2) pixels
+            k_square = torch.cat((torch.zeros_like(anchor_wh), 4 * anchor_wh,
+                                  anchor_wh.new_zeros(len(anchor_wh), no - 4)), dim=1)
+            cells = make_grid(h, w, x.device, x.dtype).view(-1, 2) - 0.5  # (H * W, 2)
+            offset = (torch.tensor([grid_x, grid_y]).to(x).T @ cells.T * stride).view(no, h, w)
+            s = x.sigmoid()
+            v = (x * torch.tensor(k_raw).to(x).view(no, 1, 1)
+                 + s * torch.tensor(k_sig).to(x).view(no, 1, 1)
+                 + s * s * k_square.view(-1, no, 1, 1) + offset)
+            columns.append(v.transpose(1, 2).flatten(2))  # (B, NO, A * H * W)
+        return torch.cat(columns, dim=2).transpose(1, 2) @ torch.tensor(corners).to(maps[0])
+
     def encode(
         self,
         boxes: Tensor,

@@ -69,7 +69,11 @@ class KeypointHead(nn.Module):
             bias[:, 4] += math.log(8 / (640 / stride) ** 2)
             bias[:, 5:] += math.log(0.6 / (self.num_classes - 0.99))
 
-    def forward(self, features: list[torch.Tensor]) -> list[torch.Tensor]:
+    def forward(self, features: list[torch.Tensor],
+                channels_first: bool = False) -> list[torch.Tensor]:
+        """features: (B, ch_l, H_l, W_l) per level -> (B, A, H_l, W_l, NO) per level, or with
+        ``channels_first`` (B, A, NO, H_l, W_l): the same numbers before the permute, which the
+        ONNX export decodes without a transpose per level."""
         outputs = []
         for i, x in enumerate(features):
             b, _, h, w = x.shape
@@ -77,7 +81,8 @@ class KeypointHead(nn.Module):
             kpt = self.kpt[i](x)
             det = det.view(b, self.num_anchors, self.det_outputs, h, w)
             kpt = kpt.view(b, self.num_anchors, self.kpt_outputs, h, w)
-            outputs.append(torch.cat((det, kpt), 2).permute(0, 1, 3, 4, 2).contiguous())
+            maps = torch.cat((det, kpt), 2)
+            outputs.append(maps if channels_first else maps.permute(0, 1, 3, 4, 2).contiguous())
         return outputs
 
     def fuse(self) -> None:

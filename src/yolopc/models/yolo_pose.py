@@ -313,8 +313,10 @@ class YOLOPose(nn.Module):
         self.register_buffer("anchors", torch.tensor(config.anchors[:levels], dtype=torch.float32)
                              .view(levels, -1, 2))
 
-    def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
-        return self.head(self.neck(self.backbone(images)))
+    def forward(self, images: torch.Tensor, channels_first: bool = False) -> list[torch.Tensor]:
+        """images: (B, 3, H, W) in 0-1 -> (B, 3, H / s, W / s, NO) per stride ``s``, or with
+        ``channels_first`` (B, 3, NO, H / s, W / s), the same numbers before the head's permute."""
+        return self.head(self.neck(self.backbone(images)), channels_first)
 
     def set_anchors(self, anchors: torch.Tensor) -> None:
         """Replace the anchors ((L, 3, 2) pixels), e.g. after fitting them to a dataset."""

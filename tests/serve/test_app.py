@@ -20,10 +20,12 @@ uvicorn = pytest.importorskip("uvicorn")
 from fastapi.testclient import TestClient  # noqa: E402
 from jsonschema import Draft202012Validator  # noqa: E402
 
+from square_backend import WhiteSquareBackend, square_image  # noqa: E402
 from yolopc import __version__, schema  # noqa: E402
 from yolopc.data.synth import camera_intrinsics, generate_scene  # noqa: E402
 from yolopc.inference.predictor import TorchBackend  # noqa: E402
 from yolopc.inference.results import load_json_schema  # noqa: E402
+from yolopc.serve import app as app_module  # noqa: E402
 from yolopc.serve.app import create_app  # noqa: E402
 
 SIZE = (160, 120)
@@ -162,6 +164,34 @@ def test_depth_and_camera_give_3d(client, inputs, camera_as_json):
     points = [s["picking_point_3d_mm"] for s in record["shoots"] if s["picking_point_3d_mm"]]
     assert points, "some picking points fall inside the image and get a depth"
     assert all(z > 0 for _, _, z in points)
+
+
+def test_a_large_jpeg_is_decoded_reduced_and_answered_in_file_pixels(monkeypatch, inputs):
+    decoded, decode = [], app_module.decode_image_at_least
+
+    def spy(data, source, side):
+        image, size = decode(data, source, side)
+        decoded.append(image.shape)
+        return image, size
+
+    monkeypatch.setattr(app_module, "decode_image_at_least", spy)
+    box = (256, 192, 512, 448)  # on 8 x 8 blocks
+    client = TestClient(create_app(WhiteSquareBackend(128), max_pixels=1_000_000))
+    camera = {"fx": 600.0, "fy": 600.0, "cx": 512.0, "cy": 384.0}
+    files = {"image": ("big.jpg", encode(square_image(1024, 768, box))),
+             "depth": ("big.png", encode(np.full((768, 1024), 500, np.uint16), ".png"))}
+    response = post(client, files, camera_fields(camera), query="kpt_conf=0")
+    assert response.status_code == 200, response.text
+    assert decoded == [(96, 128, 3)]  # 1/8 of the file: the input size, 128
+    record = response.json()
+    assert (record["width"], record["height"]) == (1024, 768)
+    (shoot,) = record["shoots"]
+    np.testing.assert_allclose(shoot["box"], box, atol=8 + 1e-6)  # a letterbox pixel
+    assert shoot["picking_point_3d_mm"][2] == pytest.approx(500)
+    files["depth"] = ("small.png", encode(np.full((96, 128), 500, np.uint16), ".png"))
+    response = post(client, files, camera_fields(camera))
+    assert response.status_code == 400
+    assert "depth map is 128x96 but the image is 1024x768" in response.json()["detail"]
 
 
 def bad_requests(inputs: dict[str, Any]) -> list[tuple[str, dict, dict | None, str, int]]:

@@ -52,18 +52,17 @@ def jpeg_size(data: bytes) -> tuple[int, int] | None:
         return None
 
 
-def read_image_at_least(path: Path, side: int) -> tuple[np.ndarray, tuple[int, int]]:
-    """Read an image whose long side need only be ``side`` pixels: a JPEG at least twice as
+def decode_image_at_least(data: bytes, source: str, side: int
+                          ) -> tuple[np.ndarray, tuple[int, int]]:
+    """Decode an image whose long side need only be ``side`` pixels: a JPEG at least twice as
     large is decoded at 1/2, 1/4 or 1/8 of its size (libjpeg's DCT scaling, which averages
     blocks of pixels like an area resize, in a fraction of a full decode's time), keeping its
-    long side >= ``side``; other images are read whole.
+    long side >= ``side``; other images are decoded whole.
 
-    Returns the (h, w, 3) uint8 BGR image and the (width, height) :func:`read_image` would
-    give (EXIF orientation applied, as OpenCV does). Raises :class:`ImageReadError` like
-    :func:`read_image`.
+    Returns the (h, w, 3) uint8 BGR image and the (width, height) :func:`decode_image` would
+    give (EXIF orientation applied, as OpenCV does). Raises :class:`ImageReadError` naming
+    ``source`` like :func:`decode_image`.
     """
-    path = Path(path)
-    data = _read_bytes(path)
     size = jpeg_size(data)
     if size is not None:
         for factor, flag in JPEG_REDUCTIONS.items():
@@ -75,8 +74,13 @@ def read_image_at_least(path: Path, side: int) -> tuple[np.ndarray, tuple[int, i
                 if (image.shape[1], image.shape[0]) != stored:  # turned by its EXIF tag
                     size = (size[1], size[0])
                 return image, size
-    image = decode_image(data, str(path))
+    image = decode_image(data, source)
     return image, (image.shape[1], image.shape[0])
+
+
+def read_image_at_least(path: Path, side: int) -> tuple[np.ndarray, tuple[int, int]]:
+    """:func:`decode_image_at_least` of a file; raises :class:`ImageReadError` naming it."""
+    return decode_image_at_least(_read_bytes(Path(path)), str(path), side)
 
 
 def image_size(path: Path) -> tuple[int, int]:

@@ -13,6 +13,11 @@ caps each uploaded file, read in chunks; the whole body (image, depth map, field
 bytes as they arrive. ``max_pixels`` caps the image, checked from the PNG or JPEG header before
 decoding, and after decoding for any format.
 
+Decoding: a JPEG at least twice the model's input size is decoded at 1/2, 1/4 or 1/8 scale
+(libjpeg's DCT scaling), as ``yolopc predict`` does without ``--save-img``; the answer's boxes,
+keypoints, ``width`` and ``height`` are in the file's pixels all the same, and a depth map must
+have the file's size.
+
 Truncation: OpenCV may decode a cut JPEG without an error (by build and version; the missing
 rows come out grey), so each file's framing is checked first: a JPEG must end with its EOI
 marker ``FFD9`` (trailing NUL padding allowed), a PNG with its ``IEND`` chunk, a WebP or BMP
@@ -37,7 +42,7 @@ from starlette.datastructures import Headers
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from yolopc import __version__, schema
-from yolopc.data.imageio import ImageReadError, decode_image
+from yolopc.data.imageio import ImageReadError, decode_image_at_least
 from yolopc.inference.predictor import Backend, Predictor, TorchBackend
 from yolopc.pose.depth import DEPTH_UNIT_SCALE
 
@@ -101,9 +106,12 @@ def _check_pixels(what: str, width: int, height: int, max_pixels: int) -> None:
                                  f"the limit of {max_pixels}")
 
 
-def _decode(data: bytes, what: str, depth: bool, max_pixels: int) -> np.ndarray:
-    """Check the file's format, framing and size, then decode it: (H, W, 3) uint8 BGR for an
-    image, the stored array (any depth, any channels) for a depth map."""
+def _decode(data: bytes, what: str, max_pixels: int, side: int | None = None
+            ) -> tuple[np.ndarray, tuple[int, int]]:
+    """Check the file's format, framing and size, then decode it. An image (``side`` given):
+    (h, w, 3) uint8 BGR, a large JPEG at a reduced scale whose long side is still >= ``side``
+    (:func:`~yolopc.data.imageio.decode_image_at_least`); a depth map (``side`` None): the
+    stored array, any depth and channels. Returns the array and the file's (width, height)."""
     kind = _sniff(data)
     if kind is None:
         raise HTTPException(415, f"{what}: not an image in a supported format ({FORMATS})")
@@ -112,17 +120,19 @@ def _decode(data: bytes, what: str, depth: bool, max_pixels: int) -> np.ndarray:
     size = _header_size(data, kind)
     if size is not None:
         _check_pixels(what, *size, max_pixels)
+    decoded = None
     try:
-        if depth:
+        if side is None:
             decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+            size = (decoded.shape[1], decoded.shape[0]) if decoded is not None else None
         else:
-            decoded = decode_image(data, what)
+            decoded, size = decode_image_at_least(data, what, side)
     except (ImageReadError, cv2.error):
         decoded = None
-    if decoded is None or decoded.size == 0:
+    if decoded is None or decoded.size == 0 or size is None:
         raise HTTPException(400, f"{what}: not a readable {kind.upper()} image")
-    _check_pixels(what, decoded.shape[1], decoded.shape[0], max_pixels)
-    return decoded
+    _check_pixels(what, *size, max_pixels)
+    return decoded, size
 
 
 def _read(upload: UploadFile, what: str, max_bytes: int) -> bytes:
@@ -182,12 +192,13 @@ def _camera(fields: dict[str, str | None], text: str | None) -> dict[str, Any] |
     return camera
 
 
-def _check_depth(depth: np.ndarray, image: np.ndarray, camera: dict[str, Any]) -> None:
-    """400 unless the depth map is single-channel and the size of the image (and camera)."""
+def _check_depth(depth: np.ndarray, image_size: tuple[int, int], camera: dict[str, Any]) -> None:
+    """400 unless the depth map is single-channel and of the image's (width, height), as is the
+    camera."""
     if depth.ndim != 2:
         raise HTTPException(400, f"depth: expected a single-channel map, got {depth.ndim} "
                                  f"dimensions {list(depth.shape)}")
-    (height, width), (depth_h, depth_w) = image.shape[:2], depth.shape
+    (width, height), (depth_h, depth_w) = image_size, depth.shape
     if (depth_w, depth_h) != (width, height):
         raise HTTPException(400, f"depth map is {depth_w}x{depth_h} but the image is "
                                  f"{width}x{height} (width x height)")
@@ -265,12 +276,12 @@ def create_app(backend: Backend, conf: float = 0.25, kpt_conf: float = 0.5, iou:
         name = image.filename or "upload"
         predictor = Predictor(backend, conf=conf, iou=iou, kpt_conf=kpt_conf, keep_images=False)
         with lock:  # one decode and forward at a time, whatever the number of requests
-            frame = _decode(data, "image", False, max_pixels)
+            frame, size = _decode(data, "image", max_pixels, side=predictor.imgsz)
             depths = None
             if depth_data is not None and camera is not None:  # both or neither, checked above
-                depths = [_decode(depth_data, "depth", True, max_pixels)]
-                _check_depth(depths[0], frame, camera)
-            result = predictor.predict_arrays([frame], [name], depths, camera)[0]
+                depths = [_decode(depth_data, "depth", max_pixels)[0]]
+                _check_depth(depths[0], size, camera)
+            result = predictor.predict_arrays([frame], [name], depths, camera, sizes=[size])[0]
         return result.to_dict()
 
     @app.post("/v1/predict", response_model=None)

@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -110,22 +109,26 @@ def _weights(path: Path) -> dict[str, torch.Tensor]:
 
 def test_resume_after_sigkill_continues_exactly(dataset, tmp_path):
     uninterrupted = fit(_config(dataset, tmp_path, "full", epochs=3), progress=False)
-    script = (
-        "import sys; from yolopc.config import TrainConfig; from yolopc.engine.fit import fit; "
-        "fit(TrainConfig.load(sys.argv[1]), progress=False)")
+    # the child SIGKILLs itself as epoch 1 begins, right after epoch 0's checkpoint: a real
+    # kill (no clean-up runs) at the same point on any machine, however fast its epochs are
+    script = """
+import os, signal, sys
+import yolopc.engine.fit as engine
+from yolopc.config import TrainConfig
+train = engine.train_one_epoch
+def train_until_epoch_1(model, criterion, loader, optimizer, device, epoch, **kwargs):
+    if epoch == 1:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return train(model, criterion, loader, optimizer, device, epoch, **kwargs)
+engine.train_one_epoch = train_until_epoch_1
+engine.fit(TrainConfig.load(sys.argv[1]), progress=False)
+"""
     config = _config(dataset, tmp_path, "killed", epochs=3)
     config.save(tmp_path / "killed.yaml")
-    process = subprocess.Popen([sys.executable, "-c", script, str(tmp_path / "killed.yaml")],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    process = subprocess.run([sys.executable, "-c", script, str(tmp_path / "killed.yaml")],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=300)
+    assert process.returncode == -signal.SIGKILL, process.stderr.decode()[-2000:]
     last = tmp_path / "killed" / "weights" / "last.pt"
-    deadline = time.time() + 240
-    while time.time() < deadline and process.poll() is None:
-        if last.exists() and load_checkpoint(last)["epoch"] == 0:
-            break
-        time.sleep(0.05)
-    assert process.poll() is None, "the run ended before it could be killed"
-    os.kill(process.pid, signal.SIGKILL)
-    process.wait()
     assert load_checkpoint(last)["epoch"] == 0
     resumed = fit(TrainConfig(resume=str(last)), progress=False)
     assert resumed == tmp_path / "killed"

@@ -171,9 +171,10 @@ class PoseCodec:
         The same numbers as :meth:`decode`'s ``boxes``, ``objectness``, ``class_scores`` and
         flattened ``keypoints`` concatenated (to float rounding), in the same order, computed on
         all channels at once: ``v = raw * k_raw + s * k_sig + s^2 * k_square + offset`` with
-        ``s = sigmoid(raw)`` and per-channel constants, then one (NO, NO) product that turns
-        centre and size into corners and the channels into the last axis. The form the ONNX
-        export uses: a dozen graph operations per level instead of forty, and no transpose.
+        ``s = sigmoid(raw)`` and per-channel constants, then a (NO, NO) product per level that
+        turns centre and size into corners and reads the channels as the last axis. The form
+        the ONNX export uses: a dozen graph operations per level instead of forty, and no
+        transposing copy (ONNX Runtime folds the transpose into the product).
 
         Args:
             maps: one (B, A, NO, H_l, W_l) tensor per level, in the order of ``strides``: the
@@ -195,7 +196,8 @@ class PoseCodec:
         corners = [[float(i == j) for j in range(no)] for i in range(no)]
         corners[0][:4], corners[1][:4] = [1.0, 0.0, 1.0, 0.0], [0.0, 1.0, 0.0, 1.0]
         corners[2][:4], corners[3][:4] = [-0.5, 0.0, 0.5, 0.0], [0.0, -0.5, 0.0, 0.5]
-        columns = []
+        to_corners = torch.tensor(corners).to(maps[0])
+        rows = []
         for level, (x, stride) in enumerate(zip(maps, self.strides)):
             h, w = x.shape[3], x.shape[4]
             # keypoints (k * 2 - 0.5 + grid) * stride; box centre (2 s - 0.5 + grid) * stride;
@@ -211,8 +213,9 @@ class PoseCodec:
             v = (x * torch.tensor(k_raw).to(x).view(no, 1, 1)
                  + s * torch.tensor(k_sig).to(x).view(no, 1, 1)
                  + s * s * k_square.view(-1, no, 1, 1) + offset)
-            columns.append(v.transpose(1, 2).flatten(2))  # (B, NO, A * H * W)
-        return torch.cat(columns, dim=2).transpose(1, 2) @ torch.tensor(corners).to(maps[0])
+            # (B, A, NO, H * W) -> (B, A, H * W, NO) by the product itself: no copy before it
+            rows.append((v.flatten(3).transpose(2, 3) @ to_corners).flatten(1, 2))
+        return torch.cat(rows, dim=1)
 
     def encode(
         self,

@@ -1,5 +1,7 @@
 """Reading images: reduced-scale JPEG decoding and clear errors."""
 
+import warnings
+
 import cv2
 import numpy as np
 import pytest
@@ -25,6 +27,19 @@ def test_a_large_jpeg_is_decoded_at_the_smallest_scale_that_keeps_the_side(tmp_p
     image, _ = read_image_at_least(path, 320)
     area = cv2.resize(read_image(path), (320, 240), interpolation=cv2.INTER_AREA)
     assert np.abs(image.astype(int) - area.astype(int)).mean() < 1.5
+
+
+def test_the_size_of_a_huge_jpeg_comes_from_its_header_alone():
+    # a 20000 x 10000 frame header (200 MP, over Pillow's decompression-bomb limit) on a tiny
+    # stream: the size is read, nothing decoded, nothing raised or warned
+    ok, encoded = cv2.imencode(".jpg", gradient(16, 16))
+    data = bytearray(encoded.tobytes())
+    sof = data.find(b"\xff\xc0")
+    data[sof + 5:sof + 9] = (10000).to_bytes(2, "big") + (20000).to_bytes(2, "big")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert jpeg_size(bytes(data)) == (20000, 10000)
+    assert jpeg_size(b"\xff\xd8\xff\xda no frame header before the scan") is None
 
 
 def test_other_images_are_read_whole_and_bad_ones_named(tmp_path):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import cv2
@@ -39,17 +38,31 @@ JPEG_REDUCTIONS = {8: cv2.IMREAD_REDUCED_COLOR_8, 4: cv2.IMREAD_REDUCED_COLOR_4,
 """Scales at which libjpeg can decode a JPEG directly (its DCT scaling) -> OpenCV's flags."""
 
 
+_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+"""JPEG start-of-frame markers (FF C0 to FF CF but DHT, JPG and DAC): the frame header."""
+
+
 def jpeg_size(data: bytes) -> tuple[int, int] | None:
-    """(width, height) from a JPEG's header (nothing is decoded); None when not a JPEG."""
+    """(width, height) stored in a JPEG's frame header, read by walking its markers (nothing is
+    decoded, whatever the size); None when not a JPEG or no frame header comes before the scan.
+    """
     if not data.startswith(b"\xff\xd8"):
         return None
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(io.BytesIO(data)) as header:
-            return header.size if header.format == "JPEG" else None
-    except (UnidentifiedImageError, OSError):
-        return None
+    pos = 2
+    while pos + 9 <= len(data) and data[pos] == 0xFF:
+        marker = data[pos + 1]
+        if marker == 0xFF:  # fill byte
+            pos += 1
+        elif marker == 0x01 or 0xD0 <= marker <= 0xD8:  # markers without a length
+            pos += 2
+        elif marker in _SOF_MARKERS:  # FF Cn, length, precision, height, width
+            return int.from_bytes(data[pos + 7:pos + 9], "big"), int.from_bytes(
+                data[pos + 5:pos + 7], "big")
+        elif marker == 0xDA:  # start of scan: no frame header before it
+            return None
+        else:
+            pos += 2 + int.from_bytes(data[pos + 2:pos + 4], "big")
+    return None
 
 
 def decode_image_at_least(data: bytes, source: str, side: int

@@ -42,7 +42,7 @@ from starlette.datastructures import Headers
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from yolopc import __version__, schema
-from yolopc.data.imageio import ImageReadError, decode_image_at_least
+from yolopc.data.imageio import ImageReadError, decode_image_at_least, jpeg_size
 from yolopc.inference.predictor import Backend, Predictor, TorchBackend
 from yolopc.pose.depth import DEPTH_UNIT_SCALE
 
@@ -53,7 +53,6 @@ CAMERA_KEYS = ("fx", "fy", "cx", "cy")
 FORMATS = "JPEG, PNG, WebP, BMP or TIFF"
 _SIGNATURES = ((b"\xff\xd8\xff", "jpeg"), (b"\x89PNG\r\n\x1a\n", "png"), (b"BM", "bmp"),
                (b"II*\x00", "tiff"), (b"MM\x00*", "tiff"))
-_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 
 Probability = Annotated[float | None, Query(ge=0.0, le=1.0)]
 TextField = Annotated[str | None, Form()]
@@ -83,21 +82,7 @@ def _header_size(data: bytes, kind: str) -> tuple[int, int] | None:
     """(width, height) from a PNG or JPEG header without decoding; None when unknown."""
     if kind == "png" and data[12:16] == b"IHDR":
         return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
-    pos = 2
-    while kind == "jpeg" and pos + 9 <= len(data) and data[pos] == 0xFF:
-        marker = data[pos + 1]
-        if marker == 0xFF:  # fill byte
-            pos += 1
-        elif marker == 0x01 or 0xD0 <= marker <= 0xD8:  # markers without a length
-            pos += 2
-        elif marker in _SOF_MARKERS:  # FF Cn, length, precision, height, width
-            return int.from_bytes(data[pos + 7:pos + 9], "big"), int.from_bytes(
-                data[pos + 5:pos + 7], "big")
-        elif marker == 0xDA:  # start of scan: no frame header before it
-            return None
-        else:
-            pos += 2 + int.from_bytes(data[pos + 2:pos + 4], "big")
-    return None
+    return jpeg_size(data) if kind == "jpeg" else None
 
 
 def _check_pixels(what: str, width: int, height: int, max_pixels: int) -> None:

@@ -110,11 +110,15 @@ def _weights(path: Path) -> dict[str, torch.Tensor]:
 def test_resume_after_sigkill_continues_exactly(dataset, tmp_path):
     uninterrupted = fit(_config(dataset, tmp_path, "full", epochs=3), progress=False)
     # the child SIGKILLs itself as epoch 1 begins, right after epoch 0's checkpoint: a real
-    # kill (no clean-up runs) at the same point on any machine, however fast its epochs are
+    # kill (no clean-up runs) at the same point on any machine, however fast its epochs are.
+    # It computes with this process's thread count, whatever OMP_NUM_THREADS it inherits
+    # (another library may have set it here): the sums, and so the weights, then agree.
     script = """
 import os, signal, sys
+import torch
 import yolopc.engine.fit as engine
 from yolopc.config import TrainConfig
+torch.set_num_threads(int(sys.argv[2]))
 train = engine.train_one_epoch
 def train_until_epoch_1(model, criterion, loader, optimizer, device, epoch, **kwargs):
     if epoch == 1:
@@ -125,7 +129,8 @@ engine.fit(TrainConfig.load(sys.argv[1]), progress=False)
 """
     config = _config(dataset, tmp_path, "killed", epochs=3)
     config.save(tmp_path / "killed.yaml")
-    process = subprocess.run([sys.executable, "-c", script, str(tmp_path / "killed.yaml")],
+    process = subprocess.run([sys.executable, "-c", script, str(tmp_path / "killed.yaml"),
+                              str(torch.get_num_threads())],
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=300)
     assert process.returncode == -signal.SIGKILL, process.stderr.decode()[-2000:]
     last = tmp_path / "killed" / "weights" / "last.pt"

@@ -1,9 +1,11 @@
 """Drawing pieces of the synthetic tea scenes (see ``synth.py``): blades, shoots, old leaves.
 
 Coordinates are continuous pixel coordinates, x right and y down: pixel (column i, row j)
-covers ``[i, i + 1) x [j, j + 1)``, as in Labelme and COCO. Everything is drawn through
-OpenCV's fixed-point ``shift`` argument, so shapes land with 1/16 pixel precision and a
-keypoint sits exactly on the part it names.
+covers ``[i, i + 1) x [j, j + 1)``, as in Labelme and COCO. Shapes reach OpenCV in fixed
+point (``shift``), and its drawing (no anti-aliasing) rounds every vertex to the nearest pixel
+centre and fills the pixels on the outline too: a drawn tip or leaf base lies within a pixel of
+its keypoint, on average on it, and the keypoint's own pixel is always painted, so the keypoint
+sits on the part it names.
 """
 
 from __future__ import annotations
@@ -48,7 +50,11 @@ def fill_polygon(canvas: np.ndarray, polygon: np.ndarray, value) -> None:
 
 
 def draw_polyline(canvas: np.ndarray, points: np.ndarray, value, thickness: float) -> None:
-    """Draw an open polyline ((N, 2) pixels), ``thickness`` in pixels (at least 1)."""
+    """Draw an open polyline ((N, 2) pixels), ``thickness`` t in pixels (at least 1).
+
+    OpenCV paints pixel centres up to ceil(t / 2) px from the line, with round ends: a line
+    of t >= 2 is 2 ceil(t / 2) + 1 pixels across (5 for t = 3).
+    """
     width = max(1, int(round(thickness)))
     cv2.polylines(canvas, [_fixed(points)], False, value, width, cv2.LINE_8, SUBPIXEL_BITS)
 

@@ -54,3 +54,82 @@ def test_demo_command_defaults_are_the_demo_options():
     assert {"out", "minutes", "images", "size", "imgsz", "batch", "difficulty", "workers",
             "seed"} <= shared
     assert {k: args[k] for k in shared} == {k: options[k] for k in shared}
+
+
+def test_val_reports_the_picking_point_in_mm_from_the_datasets_depth_maps(
+        synthetic_dataset, tmp_path, monkeypatch, capsys):
+    from oracle_backend import OracleBackend
+    from yolopc.data.dataset import TeaShootDataset
+    from yolopc.inference import predictor
+
+    def oracle(*args, **kwargs):
+        return OracleBackend(TeaShootDataset(synthetic_dataset, "train", 128))
+
+    monkeypatch.setattr(predictor, "load_backend", oracle)
+    command = ["val", "--weights", str(tmp_path / "oracle.onnx"), "--data",
+               str(synthetic_dataset), "--split", "train", "--project", str(tmp_path / "val")]
+    capsys.readouterr()
+    assert main([*command, "--json"]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    mm = metrics["picking_point_mm"]
+    assert mm["count"] == metrics["picking_point_px"]["count"] == metrics["instances"] > 0
+    assert mm["no_depth"] == 0 and mm["median"] < 0.01
+    assert metrics["grade_confusion"]["double_graded"] == 0
+    assert main(command) == 0
+    text = capsys.readouterr().out
+    assert "mm median" in text and "Grade confusion" in text
+
+
+def test_val_checkpoint_reads_the_depth_maps_it_is_given(synthetic_dataset, tmp_path, capsys):
+    import cv2
+    import numpy as np
+
+    from yolopc.api import YOLOPC
+
+    weights = YOLOPC.from_preset("ghost-n").save(tmp_path / "tiny.pt")
+    cv2.imwrite(str(tmp_path / "tea_00000_depth.png"), np.full((10, 12), 500, np.uint16))
+    command = ["val", "--weights", str(weights), "--data", str(synthetic_dataset), "--split",
+               "train", "--imgsz", "64", "--json", "--project", str(tmp_path / "val")]
+    assert main([*command, "--depth", str(tmp_path)]) == 2
+    assert "tea_00000_depth.png: depth map is 12x10" in capsys.readouterr().err
+    assert main([*command, "--camera", str(tmp_path / "none.json")]) == 2
+    assert "no camera intrinsics" in capsys.readouterr().err
+    assert main(["val", "--gt", "a.json", "--predictions", "b.json", "--depth", "d"]) == 2
+    assert "--depth and --camera go with --weights" in capsys.readouterr().err
+
+
+def test_val_gives_each_shoot_one_grade_unless_asked_for_per_class_nms(
+        synthetic_dataset, tmp_path, monkeypatch, capsys):
+    """A model that reports every shoot twice, as its grade (score 0.5) and as the other one
+    (0.6): NMS across grades keeps one detection a shoot, with the better score's grade;
+    ``--per-class-nms`` keeps both, and at the best-F1 confidence every shoot has both."""
+    import numpy as np
+
+    from oracle_backend import NC, OracleBackend
+    from yolopc.data.dataset import TeaShootDataset
+    from yolopc.inference import predictor
+
+    class TwoGrades(OracleBackend):
+        def __call__(self, images: np.ndarray) -> np.ndarray:
+            rows = super().__call__(images)
+            other = rows.copy()
+            shoot = other[..., 4] > 0
+            other[..., 5:5 + NC] = np.where(shoot[..., None], 0.6 * (1 - rows[..., 5:5 + NC]), 0)
+            rows[..., 5:5 + NC] *= 0.5
+            return np.concatenate([rows, other], axis=1)
+
+    monkeypatch.setattr(predictor, "load_backend", lambda *a, **k: TwoGrades(
+        TeaShootDataset(synthetic_dataset, "train", 128)))
+    command = ["val", "--weights", str(tmp_path / "m.onnx"), "--data", str(synthetic_dataset),
+               "--split", "train", "--json", "--project", str(tmp_path / "val")]
+    found = {}
+    for extra in ([], ["--per-class-nms"]):
+        capsys.readouterr()
+        assert main([*command, *extra]) == 0
+        found[bool(extra)] = json.loads(capsys.readouterr().out)["grade_confusion"]
+    matrix = found[False]["matrix"]
+    shoots = sum(sum(row.values()) for row in matrix.values())
+    assert matrix["Bud1"]["Bud2"] + matrix["Bud2"]["Bud1"] == shoots > 0  # the 0.6 grade won
+    assert found[False]["double_graded"] == 0
+    assert found[False]["false_positives"] == {"Bud1": 0, "Bud2": 0}
+    assert found[True]["double_graded"] == shoots

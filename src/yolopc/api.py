@@ -79,26 +79,41 @@ class YOLOPC:
 
     def val(self, data: str | Path, split: str = "val", imgsz: int | None = None,
             batch: int = 16, device: str = "cpu", workers: int = 0, conf: float = 0.001,
-            iou: float = 0.65, max_det: int = 300, progress: bool = True) -> dict[str, Any]:
-        """Box and pose metrics on a split of a dataset (DESIGN.md section 4)."""
+            iou: float = 0.65, max_det: int = 300, progress: bool = True,
+            depth: str | Path | None = None, camera: str | Path | None = None,
+            agnostic: bool = True, fuse_keypoints: float = 0.0) -> dict[str, Any]:
+        """Box and pose metrics on a split of a dataset (DESIGN.md section 4).
+
+        agnostic: NMS across grades, one grade per shoot (False: within each grade);
+        fuse_keypoints: above 0, the IoU above which candidates vote on a shoot's keypoints
+        (:func:`~yolopc.inference.postprocess.postprocess`).
+
+        depth, camera: the folder of the split's depth maps and the camera file, for the
+        picking point's error in mm (default: the dataset's ``depth/{split}/`` and
+        ``camera.json`` when it has them; see
+        :func:`~yolopc.engine.evaluate.split_depth_maps`).
+        """
         from yolopc.data.dataset import TeaShootDataset, build_dataloader
-        from yolopc.engine.evaluate import evaluate
+        from yolopc.engine.evaluate import evaluate, split_depth_maps
         from yolopc.engine.fit import select_device
 
         imgsz = imgsz or self.imgsz
         if imgsz % 64:
             raise ValueError(f"imgsz {imgsz}: must be a multiple of 64 (the largest stride)")
         dataset = TeaShootDataset(data, split, imgsz)
+        depth_maps = split_depth_maps(dataset.info, split, depth, camera)
         loader = build_dataloader(dataset, batch, workers=workers)
         torch_device = select_device(device)
         self.model.to(torch_device)
         return evaluate(self.model, loader, torch_device, conf=conf, iou=iou, max_det=max_det,
-                        sigmas=dataset.info.eval_oks_sigmas, progress=progress)
+                        sigmas=dataset.info.eval_oks_sigmas, progress=progress,
+                        depth=depth_maps, agnostic=agnostic, fuse_keypoints=fuse_keypoints)
 
     def predict(self, source: Any, conf: float = 0.25, iou: float = 0.45, kpt_conf: float = 0.5,
                 imgsz: int | None = None, device: str = "cpu", batch: int = 8,
                 max_det: int = 300, depth: Any = None, camera: Any = None,
-                stream: bool = False, dtype: str = "fp32") -> Any:
+                stream: bool = False, dtype: str = "fp32", agnostic: bool = True,
+                fuse_keypoints: float = 0.0) -> Any:
         """Shoots, grades, keypoints and poses in images: a list of
         :class:`~yolopc.inference.results.Results`, one per image or video frame (an iterator
         with ``stream=True``).
@@ -110,7 +125,9 @@ class YOLOPC:
         array for a single array source; camera: intrinsics (dict with fx, fy, cx, cy, or a
         camera.json path). Both are needed for 3D. dtype: ``fp32`` (default), ``bf16``,
         ``fp16`` (GPU) or ``auto`` (the faster of fp32 and the device's half type, timed once;
-        see :class:`~yolopc.inference.predictor.TorchBackend`).
+        see :class:`~yolopc.inference.predictor.TorchBackend`). agnostic, fuse_keypoints: the
+        NMS across grades (default) and the keypoint vote, as in
+        :class:`~yolopc.inference.predictor.Predictor`.
         """
         import numpy as np
 
@@ -125,7 +142,8 @@ class YOLOPC:
         if self._backend_key != key:  # the fused copy is made once, not on every call
             self._backend = TorchBackend(self.model, imgsz, device, dtype=dtype)
             self._backend_key = key
-        predictor = Predictor(self._backend, conf, iou, kpt_conf, max_det, batch)
+        predictor = Predictor(self._backend, conf, iou, kpt_conf, max_det, batch,
+                              agnostic=agnostic, fuse_keypoints=fuse_keypoints)
         if isinstance(depth, np.ndarray):
             if not isinstance(source, np.ndarray):
                 raise ValueError("a depth array goes with a single image array; for files "

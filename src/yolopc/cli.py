@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from yolopc import __version__, schema
-from yolopc.cli_deploy import add_export, add_predict, add_serve
+from yolopc.cli_deploy import add_export, add_nms_options, add_predict, add_serve
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -261,8 +261,15 @@ def add_val(sub: argparse._SubParsersAction) -> None:
                         "this compute type); default: the training-time evaluation in fp32")
     p.add_argument("--conf", type=float, default=0.001)
     p.add_argument("--iou", type=float, default=0.65)
+    add_nms_options(p)
     p.add_argument("--gt", type=Path, help="COCO keypoints ground truth (with --predictions)")
     p.add_argument("--predictions", type=Path, help="COCO results file of any model")
+    p.add_argument("--depth", type=Path,
+                   help="folder of the split's depth maps (NAME_depth.png in mm, or .npy), for "
+                        "the picking point's error in mm (default: the dataset's depth/SPLIT/)")
+    p.add_argument("--camera", type=Path,
+                   help="camera intrinsics JSON of the depth maps (default: the dataset's "
+                        "camera.json)")
     p.add_argument("--sigmas", type=_sigmas, default=None,
                    help="OKS sigmas: one value or six (default: the dataset's, else 0.05)")
     p.add_argument("--project", default="runs/val")
@@ -277,6 +284,9 @@ def run_val(args: argparse.Namespace) -> int:
     if args.gt or args.predictions:
         if not (args.gt and args.predictions):
             raise ValueError("--gt and --predictions go together")
+        if args.depth or args.camera:
+            raise ValueError("--depth and --camera go with --weights and --data, not with "
+                             "--gt and --predictions")
         from yolopc.metrics.coco_files import evaluate_coco_files
 
         metrics = evaluate_coco_files(args.gt, args.predictions, sigmas=args.sigmas)
@@ -293,13 +303,18 @@ def run_val(args: argparse.Namespace) -> int:
             metrics = evaluate_deployed(args.weights, args.data, args.split, args.imgsz,
                                         args.batch, args.device, args.workers, args.conf,
                                         args.iou, threads=args.threads,
-                                        dtype=args.dtype or "fp32", progress=not args.json)
+                                        dtype=args.dtype or "fp32", progress=not args.json,
+                                        depth=args.depth, camera=args.camera,
+                                        agnostic=args.agnostic,
+                                        fuse_keypoints=args.fuse_keypoints)
         else:
             from yolopc.api import YOLOPC
 
             model = YOLOPC.load(args.weights)
             metrics = model.val(args.data, args.split, args.imgsz, args.batch, args.device,
-                                args.workers, args.conf, args.iou, progress=not args.json)
+                                args.workers, args.conf, args.iou, progress=not args.json,
+                                depth=args.depth, camera=args.camera, agnostic=args.agnostic,
+                                fuse_keypoints=args.fuse_keypoints)
     from yolopc.config import numbered_folder
 
     folder = numbered_folder(args.project, args.name)

@@ -18,7 +18,8 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
     p.add_argument("sources", nargs="+", help="image or video files, folders, globs")
     p.add_argument("--weights", type=Path, required=True, help="best.pt, or an exported .onnx")
     p.add_argument("--conf", type=float, default=0.25, help="lowest shoot confidence (0.25)")
-    p.add_argument("--iou", type=float, default=0.45, help="NMS IoU per class (0.45)")
+    p.add_argument("--iou", type=float, default=0.45, help="NMS IoU (0.45)")
+    add_nms_options(p)
     p.add_argument("--kpt-conf", type=float, default=0.5,
                    help="keypoints below it count as missing for the pose (0.5)")
     p.add_argument("--max-det", type=int, default=300)
@@ -38,6 +39,16 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", type=Path, help="camera.json with fx, fy, cx, cy (with --depth)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no per-image lines")
     p.set_defaults(func=run_predict)
+
+
+def add_nms_options(p: argparse.ArgumentParser) -> None:
+    """``--per-class-nms`` and ``--fuse-keypoints``, shared by predict and val."""
+    p.add_argument("--per-class-nms", dest="agnostic", action="store_false",
+                   help="NMS within each grade, as YOLOv7 (default: across grades, so a shoot "
+                        "gets one grade)")
+    p.add_argument("--fuse-keypoints", type=float, default=0.0, metavar="IOU",
+                   help="each shoot's keypoints become the score-weighted mean of the "
+                        "candidates overlapping it by more than IOU (default 0: its own)")
 
 
 def _add_dtype(p: argparse.ArgumentParser) -> None:
@@ -70,7 +81,8 @@ def run_predict(args: argparse.Namespace) -> int:
         print(f"dtype auto: {backend.dtype} ({timings} per {backend.imgsz} px image)")
     set_input_size(backend, args.imgsz, args.weights)
     predictor = Predictor(backend, args.conf, args.iou, args.kpt_conf, args.max_det, args.batch,
-                          keep_images=args.save_img)
+                          keep_images=args.save_img, agnostic=args.agnostic,
+                          fuse_keypoints=args.fuse_keypoints)
     items = expand_sources(args.sources)
     saving = args.save_json or args.save_img
     folder = numbered_folder(args.project, args.name) if saving else None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -342,6 +343,40 @@ def test_existing_destination_needs_overwrite(labelme_dir, tmp_path, capsys):
     assert main(["convert", str(labelme_dir), str(tmp_path / "ds")]) == 2
     assert "--overwrite" in capsys.readouterr().err
     assert main(["convert", str(labelme_dir), str(tmp_path / "ds"), "--overwrite"]) == 0
+
+
+def test_depth_maps_beside_images_are_copied_into_depth_split(labelme_dir, tmp_path):
+    write_labelme(labelme_dir, "photo", bud1(10, 10, 1))
+    write_labelme(labelme_dir / "day1", "IMG_1", bud2(10, 10, 1))
+    write_labelme(labelme_dir, "plain", bud1(10, 10, 1))  # no depth map: nothing to say
+    write_labelme(labelme_dir, "embedded", bud1(10, 10, 1), write_image=False, embed=True)
+    depth = np.arange(240 * 320, dtype=np.uint16).reshape(240, 320)
+    cv2.imwrite(str(labelme_dir / "photo_depth.png"), depth)
+    cv2.imwrite(str(labelme_dir / "day1" / "IMG_1_depth.png"), depth[::-1])
+    np.save(labelme_dir / "embedded_depth.npy", depth.astype(np.float32))
+    (labelme_dir / "camera.json").write_text('{"fx": 300, "fy": 300, "cx": 160, "cy": 120}')
+    dst = tmp_path / "ds"
+    report, manifest = convert(labelme_dir, dst, test_count=0, val_ratio=0)
+    assert report.problems == []
+    copies = {"depth/train/photo_depth.png": labelme_dir / "photo_depth.png",
+              "depth/train/day1__IMG_1_depth.png": labelme_dir / "day1" / "IMG_1_depth.png",
+              "depth/train/embedded_depth.npy": labelme_dir / "embedded_depth.npy"}
+    assert sorted(p.name for p in (dst / "depth" / "train").iterdir()) == sorted(
+        Path(rel).name for rel in copies)
+    for rel, source in copies.items():
+        assert (dst / rel).read_bytes() == source.read_bytes()
+    entries = {e["file"]: e for e in manifest["depth_maps"]}
+    assert set(entries) == set(copies)
+    assert entries["depth/train/day1__IMG_1_depth.png"]["source"] == "day1/IMG_1_depth.png"
+    assert entries["depth/train/photo_depth.png"]["image"] == "images/train/photo.jpg"
+    assert entries["depth/train/photo_depth.png"]["sha256"] == hashlib.sha256(
+        (labelme_dir / "photo_depth.png").read_bytes()).hexdigest()
+    assert (dst / "camera.json").is_file()
+
+    for source in copies.values():
+        source.unlink()
+    _, manifest = convert(labelme_dir, dst, test_count=0, val_ratio=0, overwrite=True)
+    assert manifest["depth_maps"] == [] and not (dst / "depth").exists()
 
 
 def _many_photos(folder: Path, n: int) -> None:

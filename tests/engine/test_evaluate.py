@@ -3,13 +3,15 @@ go through the same post-processing, mapping to original pixels and scoring as t
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 import torch
 
+from oracle_backend import OracleBackend
 from yolopc import schema
 from yolopc.data.dataset import TeaShootDataset, build_dataloader
-from yolopc.engine.evaluate import evaluate_backend, split_decoded
+from yolopc.engine.evaluate import evaluate_backend, split_decoded, split_depth_maps
 
 NC, K = schema.NUM_CLASSES, schema.NUM_KEYPOINTS
 IMGSZ = 128
@@ -18,32 +20,6 @@ IMGSZ = 128
 @pytest.fixture(scope="module")
 def dataset(synthetic_dataset):
     return synthetic_dataset
-
-
-class OracleBackend:
-    """Answers every image with its own labels as decoded rows (B, N, 5 + C + 3K) in
-    letterboxed pixels, optionally shifted right by ``shift`` of each box's width."""
-
-    num_classes = NC
-
-    def __init__(self, dataset: TeaShootDataset, shift: float = 0.0) -> None:
-        self.samples = [dataset[i] for i in range(len(dataset))]
-        self.seen, self.shift = 0, shift
-
-    def __call__(self, images: np.ndarray) -> np.ndarray:
-        rows = np.zeros((len(images), 8, 5 + NC + 3 * K), np.float32)
-        for b in range(len(images)):
-            sample = self.samples[self.seen + b]
-            for n, (cls, box, kpts) in enumerate(zip(sample["classes"], sample["boxes"],
-                                                     sample["keypoints"])):
-                box = box.numpy().copy()
-                box[[0, 2]] += self.shift * (box[2] - box[0])
-                rows[b, n, :4], rows[b, n, 4], rows[b, n, 5 + int(cls)] = box, 1.0, 1.0
-                kpt = kpts.numpy().copy()
-                kpt[:, 2] = (kpt[:, 2] > 0).astype(np.float32)
-                rows[b, n, 5 + NC:] = kpt.reshape(-1)
-        self.seen += len(images)
-        return rows
 
 
 def test_a_backend_that_answers_the_labels_scores_perfectly(dataset):
@@ -71,3 +47,39 @@ def test_split_decoded_follows_the_export_layout():
     assert decoded["keypoints"][0, 0, 0, 0] == 5 + NC  # the first keypoint x follows the classes
     with pytest.raises(ValueError, match="values per row"):
         split_decoded(rows[..., :-1], NC)
+
+
+def test_depth_maps_of_the_dataset_give_the_picking_point_in_mm(dataset):
+    split = TeaShootDataset(dataset, "train", IMGSZ)
+    depth = split_depth_maps(split.info, "train")
+    assert depth.folder == dataset / "depth" / "train" and depth.camera["fx"] > 0
+    loader = build_dataloader(split, 2, workers=0)
+    metrics = evaluate_backend(OracleBackend(split), loader, progress=False, depth=depth)
+    px, mm = metrics["picking_point_px"], metrics["picking_point_mm"]
+    assert mm["count"] == px["count"] == metrics["instances"] > 0
+    assert mm["no_depth"] == 0 and mm["median"] < 0.01  # the labels' own picking points
+    assert metrics["per_class"]["Bud1"]["picking_point_mm"]["count"] > 0
+    without = evaluate_backend(OracleBackend(split), build_dataloader(split, 2, workers=0),
+                               progress=False)
+    assert without["picking_point_mm"]["count"] == 0
+
+
+def test_a_depth_map_of_another_size_is_an_error_naming_it(dataset, tmp_path):
+    split = TeaShootDataset(dataset, "train", IMGSZ)
+    cv2.imwrite(str(tmp_path / "tea_00000_depth.png"), np.full((10, 12), 500, np.uint16))
+    depth = split_depth_maps(split.info, "train", depth=tmp_path)
+    with pytest.raises(ValueError, match=r"tea_00000_depth\.png: depth map is 12x10"):
+        evaluate_backend(OracleBackend(split), build_dataloader(split, 2, workers=0),
+                         progress=False, depth=depth)
+
+
+def test_depth_lookup_defaults_and_overrides(dataset, tmp_path):
+    info = TeaShootDataset(dataset, "train", IMGSZ).info
+    assert split_depth_maps(info, "val") is None  # no depth/val/: nothing to measure in mm
+    (tmp_path / "cam.json").write_text('{"fx": 1, "fy": 2, "cx": 3, "cy": 4}')
+    override = split_depth_maps(info, "train", depth=tmp_path, camera=tmp_path / "cam.json")
+    assert override.folder == tmp_path and override.camera["fy"] == 2
+    with pytest.raises(FileNotFoundError, match="no such folder of depth maps"):
+        split_depth_maps(info, "val", camera=tmp_path / "cam.json")
+    with pytest.raises(FileNotFoundError, match="no camera intrinsics"):
+        split_depth_maps(info, "train", camera=tmp_path / "missing.json")

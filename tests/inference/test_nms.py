@@ -21,15 +21,22 @@ def random_predictions(rng: np.random.Generator, n: int = 400) -> np.ndarray:
     return np.concatenate([boxes, objectness, classes, keypoints.reshape(n, -1)], axis=1)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_same_shoots_as_the_torch_postprocess(seed):
-    predictions = random_predictions(np.random.default_rng(seed)).astype(np.float32)
-    ours = postprocess_image(predictions, conf_threshold=0.1, iou_threshold=0.5, max_det=50)
+def as_decoded(predictions: np.ndarray) -> dict[str, torch.Tensor]:
+    """(N, 5 + C + 3K) rows of one image -> the torch post-processing's batched dict."""
     t = torch.from_numpy(predictions)[None]
-    k = schema.NUM_KEYPOINTS
-    decoded = {"boxes": t[..., :4], "objectness": t[..., 4], "class_scores": t[..., 5:7],
-               "keypoints": t[..., 7:].reshape(1, -1, k, 3)}
-    reference = postprocess(decoded, conf_threshold=0.1, iou_threshold=0.5, max_det=50)[0]
+    return {"boxes": t[..., :4], "objectness": t[..., 4], "class_scores": t[..., 5:7],
+            "keypoints": t[..., 7:].reshape(1, -1, schema.NUM_KEYPOINTS, 3)}
+
+
+@pytest.mark.parametrize(("seed", "agnostic", "fuse"),
+                         [(0, True, 0.0), (1, False, 0.0), (2, True, 0.6), (3, False, 0.5)])
+def test_same_shoots_as_the_torch_postprocess(seed, agnostic, fuse):
+    predictions = random_predictions(np.random.default_rng(seed)).astype(np.float32)
+    options = {"agnostic": agnostic, "fuse_keypoints": fuse}
+    ours = postprocess_image(predictions, conf_threshold=0.1, iou_threshold=0.5, max_det=50,
+                             **options)
+    reference = postprocess(as_decoded(predictions), conf_threshold=0.1, iou_threshold=0.5,
+                            max_det=50, **options)[0]
     assert len(ours) == len(reference) > 10
     np.testing.assert_allclose(ours.boxes, reference.boxes.numpy(), atol=1e-4)
     np.testing.assert_allclose(ours.scores, reference.scores.numpy(), atol=1e-6)
@@ -46,13 +53,13 @@ def test_nms_drops_overlaps_above_the_threshold_only():
     assert nms(boxes, scores, 0.3).tolist() == [0, 3]
 
 
-def test_classes_do_not_suppress_each_other_and_bud1_loses_its_leaf2_slots():
+def test_per_class_nms_keeps_both_grades_and_bud1_loses_its_leaf2_slots():
     k = schema.NUM_KEYPOINTS
     rows = []
     for class_id in (0, 1):
         class_scores = [0.9, 0.1] if class_id == 0 else [0.1, 0.9]
         rows.append([10, 10, 50, 90, 0.9, *class_scores, *([30, 40, 0.8] * k)])
-    shoots = postprocess_image(np.array(rows, np.float32), 0.25, 0.45)
+    shoots = postprocess_image(np.array(rows, np.float32), 0.25, 0.45, agnostic=False)
     assert sorted(shoots.classes.tolist()) == [0, 1]
     bud1 = shoots.keypoints[shoots.classes == 0][0]
     absent = [schema.KEYPOINT_INDEX["leaf2_top"], schema.KEYPOINT_INDEX["leaf2_base"]]
@@ -65,3 +72,37 @@ def test_scale_back_inverts_the_letterbox_and_clips_boxes():
     mapped = scale_shoots(shoots, ratio=(0.5, 0.5), pad=(0.0, 16.0), width=120, height=100)
     np.testing.assert_allclose(mapped.boxes[0], [10, 28, 120, 100])  # x2 140 -> clipped to 120
     np.testing.assert_allclose(mapped.keypoints[0, :, :2], [[40, 68]] * 6)
+
+
+def test_one_shoot_gets_one_grade_by_default():
+    """A Bud1 box and a Bud2 box on the same shoot: the better score keeps the shoot and its
+    grade, in both post-processings; a Bud1 elsewhere stays."""
+    k = schema.NUM_KEYPOINTS
+    rows = np.array([[10, 10, 50, 90, 0.9, 0.2, 0.7, *([30, 40, 0.8] * k)],   # Bud2, 0.63
+                     [12, 10, 50, 88, 0.9, 0.6, 0.1, *([31, 41, 0.8] * k)],   # Bud1, 0.54
+                     [100, 10, 130, 60, 0.9, 0.8, 0.1, *([110, 30, 0.8] * k)]], np.float32)
+    shoots = postprocess_image(rows, 0.25, 0.45)
+    assert shoots.classes.tolist() == [0, 1]
+    np.testing.assert_allclose(shoots.scores, [0.72, 0.63], atol=1e-6)
+    np.testing.assert_allclose(shoots.boxes[1], [10, 10, 50, 90])
+    reference = postprocess(as_decoded(rows), 0.25, 0.45)[0]
+    assert reference.classes.tolist() == [0, 1]
+    np.testing.assert_allclose(reference.scores.numpy(), [0.72, 0.63], atol=1e-6)
+
+
+def test_fused_keypoints_are_the_score_weighted_mean_of_the_overlapping_candidates():
+    """Two overlapping candidates (scores 0.6 and 0.3, IoU 0.9) and a far one: the kept shoot's
+    keypoints are (0.6 * a + 0.3 * b) / 0.9; the far candidate votes only for itself."""
+    k = schema.NUM_KEYPOINTS
+    rows = np.array([[0, 0, 10, 100, 1.0, 0.1, 0.6, *([3, 30, 0.9] * k)],
+                     [0, 0, 10, 90, 1.0, 0.1, 0.3, *([6, 36, 0.6] * k)],
+                     [50, 0, 60, 100, 1.0, 0.1, 0.5, *([55, 20, 0.5] * k)]], np.float32)
+    for fuse in (0.5, 0.85):
+        shoots = postprocess_image(rows, 0.1, 0.45, fuse_keypoints=fuse)
+        reference = postprocess(as_decoded(rows), 0.1, 0.45, fuse_keypoints=fuse)[0]
+        assert shoots.classes.tolist() == [1, 1]
+        np.testing.assert_allclose(shoots.keypoints[0], [[4, 32, 0.8]] * k, atol=1e-5)
+        np.testing.assert_allclose(shoots.keypoints[1], [[55, 20, 0.5]] * k, atol=1e-5)
+        np.testing.assert_allclose(reference.keypoints.numpy(), shoots.keypoints, atol=1e-5)
+    alone = postprocess_image(rows, 0.1, 0.45, fuse_keypoints=0.95)  # IoU 0.9: no vote
+    np.testing.assert_allclose(alone.keypoints[0], [[3, 30, 0.9]] * k, atol=1e-6)

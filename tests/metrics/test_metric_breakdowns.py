@@ -73,6 +73,7 @@ def test_a_lighting_bin_keeps_only_its_own_images():
     metrics = compute_metrics(gts, preds, lighting=lighting)
     assert list(metrics["lighting"]) == ["low", "high"]
     alone = compute_metrics(gts[::3], preds[::3], breakdowns=False)
+    alone.pop("grade_confusion")  # overall metrics only
     assert metrics["lighting"]["low"] == alone
     assert metrics["lighting"]["low"]["images"] == 3
     assert metrics["images"] == 9

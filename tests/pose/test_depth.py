@@ -11,7 +11,7 @@ from pose_builders import keypoints
 
 from yolopc import schema
 from yolopc.data.synth import camera_intrinsics, generate_scene
-from yolopc.pose.depth import back_project, shoot_3d
+from yolopc.pose.depth import back_project, back_project_points, shoot_3d
 
 BUD1, BUD2 = schema.CLASS_IDS["Bud1"], schema.CLASS_IDS["Bud2"]
 WIDTH, HEIGHT = 320, 240
@@ -31,6 +31,19 @@ def test_constant_depth_gives_exact_pinhole_point() -> None:
     assert all(type(value) is float for value in point)
     corner, _ = back_project(0.0, 0.0, flat(800.0, np.float32), CAMERA, window=1)
     assert corner == pytest.approx([-160 * 800 / 400, -120 * 800 / 500, 800.0])
+
+
+def test_many_points_match_one_by_one_and_mark_missing_depth_with_nan() -> None:
+    depth = flat(1000.0, np.float32)
+    depth[0:10, 0:10] = 0.0  # no reading around the top-left corner
+    points = np.array([[200.5, 60.25], [2.0, 2.0], [-1.0, 5.0], [np.nan, 3.0], [10.5, 20.5]])
+    projected = back_project_points(points, depth, CAMERA)
+    assert projected.shape == (5, 3)
+    assert projected[0] == pytest.approx([40.5 * 1000 / 400, -59.75 * 1000 / 500, 1000.0])
+    assert np.isnan(projected[1:4]).all()  # no valid depth, outside, not finite
+    single, _ = back_project(10.5, 20.5, depth, CAMERA)
+    assert projected[4] == pytest.approx(single)
+    assert back_project_points(np.zeros((0, 2)), depth, CAMERA).shape == (0, 3)
 
 
 def test_window_median_ignores_zeros_and_nan() -> None:

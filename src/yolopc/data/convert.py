@@ -1,7 +1,10 @@
 """``yolopc convert``: a folder of Labelme files -> the dataset layout of DESIGN.md section 6.
 
 The conversion reads every file first, splits by source photo, and only then writes, so that
-``strict=True`` can refuse a dataset with problems without writing anything.
+``strict=True`` can refuse a dataset with problems without writing anything. A depth map beside
+an image (``{image stem}_depth.png``, or ``_depth.npy``; beside the JSON file for an embedded
+image) is copied unchanged to ``depth/{split}/{output stem}_depth.png`` (or ``.npy``), and
+``camera.json`` of the source folder to the dataset's root.
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ from yolopc.data.split import group_items, pattern_key, split_groups
 from yolopc.progress import progress_bar
 
 CAMERA_FILE = "camera.json"
+DEPTH_SUFFIXES = ("_depth.png", "_depth.npy")
+"""How a depth map beside an image is named: the image's stem and one of these."""
 NO_USABLE_SHOOT = "no_usable_shoot"
 
 
@@ -118,6 +123,25 @@ def _image_bytes(parsed: LabelmeFile) -> bytes:
     return base64.b64decode(record["imageData"])
 
 
+def _source_depth(parsed: LabelmeFile) -> Path | None:
+    """The depth map beside the file's image (beside the JSON for an embedded image), if any."""
+    base = parsed.image_path if parsed.image_from == "file" else parsed.json_path
+    for suffix in DEPTH_SUFFIXES:
+        candidate = base.with_name(base.stem + suffix)
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _copy_depth(source: Path, dst: Path, split: str, stem: str) -> tuple[str, bytes]:
+    """Copy a depth map byte for byte to ``depth/{split}/{stem}_depth.*``; (its path, bytes)."""
+    rel = f"depth/{split}/{stem}_depth{source.suffix.lower()}"
+    data = source.read_bytes()
+    (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+    (dst / rel).write_bytes(data)
+    return rel, data
+
+
 def _summary_table(problems: list[Problem]) -> list[dict[str, Any]]:
     counts = Counter((p.kind, p.action) for p in problems)
     examples: dict[tuple[str, str], Problem] = {}
@@ -186,7 +210,7 @@ def _prepare_destination(dst: Path, overwrite: bool) -> None:
     if dst.exists() and any(dst.iterdir()):
         if not overwrite:
             raise FileExistsError(f"{dst}: exists and is not empty (use --overwrite)")
-        for name in ("images", "labels", "annotations", "analysis"):
+        for name in ("images", "labels", "annotations", "analysis", "depth"):
             shutil.rmtree(dst / name, ignore_errors=True)
         for name in ("dataset.yaml", "manifest.json", CAMERA_FILE):
             (dst / name).unlink(missing_ok=True)
@@ -257,7 +281,7 @@ def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
 
     _prepare_destination(dst, options.overwrite)
     coco: dict[str, tuple[list, list]] = {split: ([], []) for split in formats.SPLITS}
-    written_images = []
+    written_images, written_depths = [], []
     order = sorted(range(len(parsed_files)), key=lambda i: _output_stem(parsed_files[i]))
     for i in progress_bar(order, enabled=progress, desc="writing dataset", unit="image"):
         parsed, split = parsed_files[i], splits[i]
@@ -279,6 +303,12 @@ def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
                       output_sha256=_sha256(data), shoots=len(parsed.shoots))
         written_images.append({"file": image_rel, "split": split, "sha256": _sha256(data),
                                "source": parsed.name, "augmentation": None})
+        depth_source = _source_depth(parsed)
+        if depth_source is not None:
+            depth_rel, depth_data = _copy_depth(depth_source, dst, split, stem)
+            written_depths.append({"file": depth_rel, "split": split, "image": image_rel,
+                                   "sha256": _sha256(depth_data),
+                                   "source": _relative(depth_source, src)})
 
     for split, (images_list, annotations) in coco.items():
         formats.write_json(dst / "annotations" / f"{split}.json", formats.coco_document(
@@ -299,6 +329,7 @@ def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
         "problem_summary": _summary_table(problems),
         "sources": list(source_records.values()),
         "images": written_images,
+        "depth_maps": written_depths,
         "problems": [p.to_dict() for p in problems],
     })
     report.written = True

@@ -2,12 +2,16 @@
 
 Predictions are mapped back to the original image pixels and scored against the split's COCO
 file (``annotations/{split}.json``: the same ground truth pycocotools reads, with lighting and
-occlusion attributes); where a dataset has no COCO file, against its YOLO labels.
+occlusion attributes); where a dataset has no COCO file, against its YOLO labels. With
+:class:`DepthMaps` each image's depth map and the camera also go to the evaluator, for the
+picking point's error in millimetres (``depth/{split}/`` and ``camera.json`` of a converted
+dataset, :func:`split_depth_maps`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -16,10 +20,12 @@ import torch
 from torch import nn
 
 from yolopc import schema
-from yolopc.data.formats import Shoots
+from yolopc.data.convert import CAMERA_FILE
+from yolopc.data.formats import DatasetInfo, Shoots
 from yolopc.data.transforms import letterbox_to_original
 from yolopc.engine.train import autocast_for
 from yolopc.inference.postprocess import Detections, postprocess, scale_to_original
+from yolopc.inference.predictor import find_depth, read_camera, read_depth
 from yolopc.metrics.breakdown import Evaluator
 from yolopc.metrics.coco_files import load_coco_ground_truth
 from yolopc.metrics.detection import Predictions
@@ -58,6 +64,45 @@ def coco_ground_truth(dataset: Any) -> dict[str, Any] | None:
             .values()}
 
 
+@dataclass(frozen=True)
+class DepthMaps:
+    """The folder of a split's depth maps and the intrinsics of the camera that took them
+    (``fx``, ``fy``, ``cx``, ``cy`` pixels, optionally ``width``, ``height``, ``depth_unit``)."""
+
+    folder: Path
+    camera: dict[str, Any]
+
+    def read(self, image_path: str | Path, size: tuple[int, int]) -> np.ndarray | None:
+        """The (H, W) depth map of the image at ``image_path`` (found as
+        :func:`~yolopc.inference.predictor.find_depth` finds it), None when it has none.
+        ``size``: the image's (width, height); a map of another size is a ValueError that names
+        its file."""
+        found = find_depth(self.folder, Path(image_path))
+        return None if found is None else read_depth(found, size)
+
+
+def split_depth_maps(info: DatasetInfo, split: str, depth: str | Path | None = None,
+                     camera: str | Path | None = None) -> DepthMaps | None:
+    """The depth maps of a dataset's split: ``depth/{split}/`` of the dataset (or the folder
+    ``depth``) with ``camera.json`` of the dataset (or the file ``camera``).
+
+    None when the dataset has no such folder or no camera file and neither was given; a folder
+    or camera that was given but is missing, or lacks its counterpart, is an error.
+    """
+    folder = Path(depth) if depth is not None else info.root / "depth" / split
+    camera_path = Path(camera) if camera is not None else info.root / CAMERA_FILE
+    if not folder.is_dir():
+        if depth is None and camera is None:
+            return None
+        raise FileNotFoundError(f"{folder}: no such folder of depth maps (give --depth DIR)")
+    if not camera_path.is_file():
+        if depth is None and camera is None:
+            return None
+        raise FileNotFoundError(f"{camera_path}: no camera intrinsics for the depth maps in "
+                                f"{folder} (give --camera FILE)")
+    return DepthMaps(folder, read_camera(camera_path))
+
+
 def split_decoded(predictions: torch.Tensor, num_classes: int) -> dict[str, torch.Tensor]:
     """Rows of an exported model -> :meth:`PoseCodec.decode`'s dict.
 
@@ -74,12 +119,15 @@ def split_decoded(predictions: torch.Tensor, num_classes: int) -> dict[str, torc
 
 
 def _detect(loader: torch.utils.data.DataLoader, forward: Callable[[torch.Tensor], dict],
-            conf: float, iou: float, max_det: int, progress: bool):
+            conf: float, iou: float, max_det: int, progress: bool, agnostic: bool = True,
+            fuse_keypoints: float = 0.0):
     """``(batch, detections in original pixels)`` per batch; ``forward`` maps the loader's
-    images (B, 3, S, S) to decoded predictions (see :func:`split_decoded`)."""
+    images (B, 3, S, S) to decoded predictions (see :func:`split_decoded`); ``agnostic`` and
+    ``fuse_keypoints`` as :func:`~yolopc.inference.postprocess.postprocess` takes them."""
     for batch in progress_bar(loader, desc="evaluating", unit="batch", enabled=progress,
                               dynamic_ncols=True):
-        detections = postprocess(forward(batch["images"]), conf, iou, max_det)
+        detections = postprocess(forward(batch["images"]), conf, iou, max_det,
+                                 agnostic=agnostic, fuse_keypoints=fuse_keypoints)
         mapped = [scale_to_original(d.to("cpu"), rp.ratio, rp.pad)
                   for d, rp in zip(detections, batch["ratio_pads"])]
         yield batch, mapped
@@ -88,8 +136,11 @@ def _detect(loader: torch.utils.data.DataLoader, forward: Callable[[torch.Tensor
 @torch.no_grad()
 def predict_batches(model: nn.Module, loader: torch.utils.data.DataLoader,
                     device: torch.device, conf: float = 0.001, iou: float = 0.65,
-                    max_det: int = 300, bf16: bool = False, progress: bool = True):
-    """Yield ``(batch, detections in original pixels per image)`` for every batch."""
+                    max_det: int = 300, bf16: bool = False, progress: bool = True,
+                    agnostic: bool = True, fuse_keypoints: float = 0.0):
+    """Yield ``(batch, detections in original pixels per image)`` for every batch; NMS across
+    grades unless ``agnostic`` is False, keypoints fused above ``fuse_keypoints`` IoU when it
+    is above 0 (see :func:`~yolopc.inference.postprocess.postprocess`)."""
     model.eval()
     codec = PoseCodec(model.strides.tolist(), model.anchors)
 
@@ -98,37 +149,45 @@ def predict_batches(model: nn.Module, loader: torch.utils.data.DataLoader,
             raw = model(images.to(device))
         return codec.decode([r.float() for r in raw])
 
-    yield from _detect(loader, forward, conf, iou, max_det, progress)
+    yield from _detect(loader, forward, conf, iou, max_det, progress, agnostic, fuse_keypoints)
 
 
 def _score(batches, ground_truth: dict[str, Any] | None, sigmas: Sequence[float],
-           max_det: int) -> dict[str, Any]:
+           max_det: int, depth: DepthMaps | None = None) -> dict[str, Any]:
     evaluator = Evaluator(sigmas=sigmas, max_detections=max_det)
     for batch, detections in batches:
         for b, dets in enumerate(detections):
-            name = Path(batch["paths"][b]).name
-            coco = ground_truth.get(name) if ground_truth is not None else None
+            path = Path(batch["paths"][b])
+            coco = ground_truth.get(path.name) if ground_truth is not None else None
             gt = coco.shoots if coco is not None else _loader_ground_truth(batch, b)
             lighting = coco.lighting if coco is not None else None
-            evaluator.update(gt, _predictions(dets), image_id=name, lighting=lighting)
+            height, width = batch["orig_sizes"][b]
+            depth_mm = depth.read(path, (width, height)) if depth is not None else None
+            evaluator.update(gt, _predictions(dets), image_id=path.name, lighting=lighting,
+                             depth_mm=depth_mm, camera=None if depth_mm is None else depth.camera)
     return evaluator.compute()
 
 
 def evaluate(model: nn.Module, loader: torch.utils.data.DataLoader, device: torch.device,
              conf: float = 0.001, iou: float = 0.65, max_det: int = 300,
              sigmas: Sequence[float] = schema.DEFAULT_EVAL_OKS_SIGMAS, bf16: bool = False,
-             progress: bool = True) -> dict[str, Any]:
+             progress: bool = True, depth: DepthMaps | None = None, agnostic: bool = True,
+             fuse_keypoints: float = 0.0) -> dict[str, Any]:
     """Box and pose metrics of ``model`` on the loader's split (a validation loader: no
-    augmentation, so that every sample carries its ``ratio_pad``)."""
-    batches = predict_batches(model, loader, device, conf, iou, max_det, bf16, progress)
-    return _score(batches, coco_ground_truth(loader.dataset), sigmas, max_det)
+    augmentation, so that every sample carries its ``ratio_pad``); with ``depth``, also the
+    picking point's 3D error of the images that have a depth map. ``agnostic`` and
+    ``fuse_keypoints``: the post-processing, as :func:`predict_batches` takes them."""
+    batches = predict_batches(model, loader, device, conf, iou, max_det, bf16, progress,
+                              agnostic, fuse_keypoints)
+    return _score(batches, coco_ground_truth(loader.dataset), sigmas, max_det, depth)
 
 
 def evaluate_backend(backend: Callable[[np.ndarray], np.ndarray],
                      loader: torch.utils.data.DataLoader, conf: float = 0.001,
                      iou: float = 0.65, max_det: int = 300,
                      sigmas: Sequence[float] = schema.DEFAULT_EVAL_OKS_SIGMAS,
-                     progress: bool = True) -> dict[str, Any]:
+                     progress: bool = True, depth: DepthMaps | None = None,
+                     agnostic: bool = True, fuse_keypoints: float = 0.0) -> dict[str, Any]:
     """The metrics of :func:`evaluate` for a deployment backend: an exported ONNX model
     (:class:`~yolopc.inference.onnx_runtime.OnnxPoseModel`, float or int8) or a
     :class:`~yolopc.inference.predictor.TorchBackend` in any dtype.
@@ -142,19 +201,24 @@ def evaluate_backend(backend: Callable[[np.ndarray], np.ndarray],
         rows = torch.from_numpy(np.asarray(backend(images.numpy()), dtype=np.float32))
         return split_decoded(rows, num_classes)
 
-    batches = _detect(loader, forward, conf, iou, max_det, progress)
-    return _score(batches, coco_ground_truth(loader.dataset), sigmas, max_det)
+    batches = _detect(loader, forward, conf, iou, max_det, progress, agnostic, fuse_keypoints)
+    return _score(batches, coco_ground_truth(loader.dataset), sigmas, max_det, depth)
 
 
 def evaluate_deployed(weights: str | Path, data: str | Path, split: str = "val",
                       imgsz: int | None = None, batch: int = 16, device: str = "cpu",
                       workers: int = 0, conf: float = 0.001, iou: float = 0.65,
                       max_det: int = 300, threads: int | None = None, dtype: str = "fp32",
-                      progress: bool = True) -> dict[str, Any]:
+                      progress: bool = True, depth: str | Path | None = None,
+                      camera: str | Path | None = None, agnostic: bool = True,
+                      fuse_keypoints: float = 0.0) -> dict[str, Any]:
     """The metrics of a model as deployment runs it: an exported ``.onnx`` (float or int8)
     through ONNX Runtime, or a checkpoint through the fused torch backend in ``dtype``.
 
     imgsz: the input size; a static ONNX model runs only at its own (None: the model's).
+    depth, camera: the folder of depth maps and the camera file (default: the dataset's
+    ``depth/{split}/`` and ``camera.json``, see :func:`split_depth_maps`). agnostic,
+    fuse_keypoints: the post-processing (:func:`predict_batches`).
     """
     from yolopc.data.dataset import TeaShootDataset, build_dataloader
     from yolopc.inference.predictor import load_backend, set_input_size
@@ -164,4 +228,6 @@ def evaluate_deployed(weights: str | Path, data: str | Path, split: str = "val",
     dataset = TeaShootDataset(data, split, backend.imgsz)
     loader = build_dataloader(dataset, batch, workers=workers)
     return evaluate_backend(backend, loader, conf, iou, max_det,
-                            dataset.info.eval_oks_sigmas, progress)
+                            dataset.info.eval_oks_sigmas, progress,
+                            split_depth_maps(dataset.info, split, depth, camera),
+                            agnostic, fuse_keypoints)

@@ -1,9 +1,10 @@
 """Post-processing in numpy for deployment: the decoded predictions of one image -> shoots.
 
 The same steps as :func:`yolopc.inference.postprocess.postprocess` (which evaluation runs in
-torch): score = objectness x best class probability, confidence filter, class-aware greedy NMS,
-at most ``max_det`` shoots, and each shoot keeps only the keypoint slots its class owns. This
-module needs numpy alone, so the ONNX Runtime path of the predictor runs without torch.
+torch): score = objectness x best class probability, confidence filter, greedy NMS across
+grades (or within each class), optional keypoint fusion, at most ``max_det`` shoots, and each
+shoot keeps only the keypoint slots its class owns. This module needs numpy alone, so the ONNX
+Runtime path of the predictor runs without torch.
 """
 
 from __future__ import annotations
@@ -68,11 +69,29 @@ def batched_nms(boxes: np.ndarray, scores: np.ndarray, classes: np.ndarray,
     return nms(boxes.astype(np.float64) + offsets, scores, iou_threshold)
 
 
+def fused_keypoints(kept_boxes: np.ndarray, boxes: np.ndarray, scores: np.ndarray,
+                    keypoints: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """(M, K, 3) score-weighted mean keypoints of the candidates (N, 4) / (N,) / (N, K, 3)
+    whose box overlaps each kept (M, 4) box by more than ``iou_threshold`` (as
+    :func:`yolopc.inference.postprocess.fused_keypoints`)."""
+    if len(kept_boxes) == 0:
+        return keypoints[:0]
+    iou = np.stack([box_iou_one_to_many(box, boxes) for box in kept_boxes])
+    weights = (iou > iou_threshold) * scores
+    weights = weights / np.maximum(weights.sum(axis=1, keepdims=True), 1e-12)
+    return np.einsum("mn,nkc->mkc", weights, keypoints)
+
+
 def postprocess_image(predictions: np.ndarray, conf_threshold: float = 0.25,
                       iou_threshold: float = 0.45, max_det: int = 300,
-                      max_candidates: int = 30000) -> RawShoots:
+                      max_candidates: int = 30000, agnostic: bool = True,
+                      fuse_keypoints: float = 0.0) -> RawShoots:
     """(N, 5 + C + 3K) decoded predictions of one image (boxes xyxy px, objectness, class
-    scores, keypoints (x, y, conf) x K) -> its shoots after filtering and NMS."""
+    scores, keypoints (x, y, conf) x K) -> its shoots after filtering and NMS.
+
+    agnostic: NMS across classes (one grade per shoot); False: within each class.
+    fuse_keypoints: 0 keeps each shoot's own keypoints; above 0, the IoU above which
+    candidates vote on a kept shoot's keypoints (:func:`fused_keypoints`)."""
     num_classes = schema.NUM_CLASSES
     boxes = predictions[:, :4]
     class_scores = predictions[:, 5:5 + num_classes]
@@ -81,8 +100,14 @@ def postprocess_image(predictions: np.ndarray, conf_threshold: float = 0.25,
     keep = np.flatnonzero(scores > conf_threshold)
     if keep.size > max_candidates:
         keep = keep[np.argsort(-scores[keep], kind="stable")[:max_candidates]]
-    chosen = keep[batched_nms(boxes[keep], scores[keep], classes[keep], iou_threshold)][:max_det]
-    keypoints = predictions[chosen, 5 + num_classes:].reshape(len(chosen), schema.NUM_KEYPOINTS, 3)
+    groups = np.zeros_like(classes[keep]) if agnostic else classes[keep]
+    chosen = keep[batched_nms(boxes[keep], scores[keep], groups, iou_threshold)][:max_det]
+    all_keypoints = predictions[:, 5 + num_classes:].reshape(len(predictions), -1, 3)
+    if fuse_keypoints > 0:
+        keypoints = fused_keypoints(boxes[chosen], boxes[keep], scores[keep],
+                                    all_keypoints[keep], fuse_keypoints)
+    else:
+        keypoints = all_keypoints[chosen]
     owned = np.asarray(schema.CLASS_KEYPOINT_MASK, bool)[classes[chosen]]
     keypoints = np.where(owned[..., None], keypoints, 0.0)
     return RawShoots(boxes[chosen].astype(np.float64), scores[chosen].astype(np.float64),

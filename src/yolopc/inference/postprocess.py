@@ -1,9 +1,16 @@
 """Post-processing: decoded predictions -> per-image detections.
 
 A prediction's score is objectness x its best class probability. Predictions below
-``conf_threshold`` are dropped, class-aware NMS (torchvision) keeps at most ``max_det`` per
-image, and each detection keeps only the keypoints its predicted class owns: a Bud1 never
-reports ``leaf2_top`` or ``leaf2_base`` (those slots come back as zeros, confidence 0).
+``conf_threshold`` are dropped, NMS (torchvision) keeps at most ``max_det`` per image, and each
+detection keeps only the keypoints its predicted class owns: a Bud1 never reports ``leaf2_top``
+or ``leaf2_base`` (those slots come back as zeros, confidence 0).
+
+NMS runs across grades by default: a shoot has one grade, so a Bud1 box and a Bud2 box on the
+same shoot suppress each other and the higher score keeps its grade (``agnostic=False`` keeps
+YOLOv7's NMS within each class). With ``fuse_keypoints`` set, each kept detection's keypoints
+become the score-weighted mean of the keypoints of every candidate whose box overlaps its own
+by more than that IoU (the candidates NMS removed on its behalf among them), a vote of the
+neighbouring cells and anchors on each keypoint.
 """
 
 from __future__ import annotations
@@ -11,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from torchvision.ops import batched_nms
+from torchvision.ops import batched_nms, box_iou
 
 from yolopc import schema
 
@@ -43,18 +50,43 @@ def class_keypoint_mask(classes: torch.Tensor) -> torch.Tensor:
     return table[classes]
 
 
+def fused_keypoints(kept_boxes: torch.Tensor, boxes: torch.Tensor, scores: torch.Tensor,
+                    keypoints: torch.Tensor, iou_threshold: float) -> torch.Tensor:
+    """Score-weighted mean keypoints of the candidates around each kept box.
+
+    Args:
+        kept_boxes: (M, 4) xyxy pixels of the detections NMS kept.
+        boxes, scores, keypoints: (N, 4), (N,), (N, K, 3) of every candidate (the kept ones
+            among them).
+        iou_threshold: a candidate votes for a kept box when their IoU is above it.
+
+    Returns:
+        (M, K, 3): x, y the weighted mean of the voters', confidence likewise. A kept box is
+        its own voter (IoU 1), so every row has at least one.
+    """
+    if len(kept_boxes) == 0:
+        return keypoints[:0]
+    weights = (box_iou(kept_boxes, boxes) > iou_threshold) * scores  # (M, N)
+    weights = weights / weights.sum(dim=1, keepdim=True).clamp(min=1e-12)
+    return torch.einsum("mn,nkc->mkc", weights, keypoints)
+
+
 def postprocess(decoded: dict[str, torch.Tensor], conf_threshold: float = 0.001,
                 iou_threshold: float = 0.65, max_det: int = 300,
-                max_candidates: int = 30000) -> list[Detections]:
+                max_candidates: int = 30000, agnostic: bool = True,
+                fuse_keypoints: float = 0.0) -> list[Detections]:
     """Per image detections from ``PoseCodec.decode`` output (batched, see its docstring).
 
     Args:
         decoded: ``boxes`` (B, N, 4), ``objectness`` (B, N), ``class_scores`` (B, N, C),
             ``keypoints`` (B, N, K, 3).
         conf_threshold: lowest score kept (0.001 for evaluation, higher for deployment).
-        iou_threshold: NMS IoU, per class.
+        iou_threshold: NMS IoU.
         max_det: most detections per image.
         max_candidates: most predictions entering NMS, by score.
+        agnostic: NMS across classes (one grade per shoot); False: within each class.
+        fuse_keypoints: 0 keeps each detection's own keypoints; above 0, the IoU above which
+            candidates vote on a kept detection's keypoints (:func:`fused_keypoints`).
     """
     results = []
     class_conf, classes = decoded["class_scores"].max(-1)
@@ -67,9 +99,14 @@ def postprocess(decoded: dict[str, torch.Tensor], conf_threshold: float = 0.001,
         boxes = decoded["boxes"][b][keep].float()
         scores, cls = scores[keep].float(), classes[b][keep]
         kpts = decoded["keypoints"][b][keep].float()
-        chosen = batched_nms(boxes, scores, cls, iou_threshold)[:max_det]
-        boxes, scores, cls, kpts = boxes[chosen], scores[chosen], cls[chosen], kpts[chosen]
-        kpts = kpts * class_keypoint_mask(cls).unsqueeze(-1)
+        groups = torch.zeros_like(cls) if agnostic else cls
+        chosen = batched_nms(boxes, scores, groups, iou_threshold)[:max_det]
+        if fuse_keypoints > 0:
+            kept_kpts = fused_keypoints(boxes[chosen], boxes, scores, kpts, fuse_keypoints)
+        else:
+            kept_kpts = kpts[chosen]
+        boxes, scores, cls = boxes[chosen], scores[chosen], cls[chosen]
+        kpts = kept_kpts * class_keypoint_mask(cls).unsqueeze(-1)
         results.append(Detections(boxes, scores, cls, kpts))
     return results
 

@@ -220,10 +220,10 @@ def read_depth(path: Path, image_size: tuple[int, int]) -> np.ndarray:
 
 
 def find_depth(depth_dir: Path, image_path: Path) -> Path | None:
-    """The depth map of an image in ``depth_dir``: ``NAME_depth.png``, ``NAME.png`` or
-    ``NAME.npy`` (``yolopc synth`` writes ``NAME_depth.png``)."""
+    """The depth map of an image in ``depth_dir``: ``NAME_depth.png``, ``NAME_depth.npy``,
+    ``NAME.png`` or ``NAME.npy`` (``yolopc synth`` writes ``NAME_depth.png``)."""
     stem = image_path.stem
-    for name in (f"{stem}_depth.png", f"{stem}.png", f"{stem}.npy"):
+    for name in (f"{stem}_depth.png", f"{stem}_depth.npy", f"{stem}.png", f"{stem}.npy"):
         candidate = depth_dir / name
         if candidate.is_file() and candidate != image_path:
             return candidate
@@ -246,8 +246,11 @@ def read_camera(path: str | Path) -> dict[str, float]:
 class Predictor:
     """Runs a backend over images and returns :class:`Results` in the images' own pixels.
 
-    conf: lowest shoot confidence; iou: NMS IoU per class; kpt_conf: keypoints below it count as
+    conf: lowest shoot confidence; iou: NMS IoU; kpt_conf: keypoints below it count as
     missing for the pose; max_det: most shoots per image; batch: frames per forward pass;
+    agnostic: NMS across grades, one grade per shoot (False: within each class);
+    fuse_keypoints: above 0, candidates overlapping a shoot by more than this IoU vote on its
+    keypoints (:func:`yolopc.inference.nms.fused_keypoints`);
     keep_images: keep each image in its ``Results`` (for plotting). Without them, a JPEG file
     at least twice the input size is decoded at 1/2, 1/4 or 1/8 scale (libjpeg's DCT scaling:
     a 1280 x 960 photo for a 320 px model in 4.3 ms instead of 6 ms plus a 1.6 ms resize; on
@@ -257,8 +260,10 @@ class Predictor:
 
     def __init__(self, backend: Backend, conf: float = 0.25, iou: float = 0.45,
                  kpt_conf: float = 0.5, max_det: int = 300, batch: int = 8,
-                 keep_images: bool = True) -> None:
+                 keep_images: bool = True, agnostic: bool = True,
+                 fuse_keypoints: float = 0.0) -> None:
         self.backend = backend
+        self.agnostic, self.fuse_keypoints = agnostic, fuse_keypoints
         self.imgsz = int(backend.imgsz)
         self.conf, self.iou, self.kpt_conf, self.max_det = conf, iou, kpt_conf, max_det
         self.batch = max(1, int(batch))
@@ -284,7 +289,9 @@ class Predictor:
                 # letterbox pixels per decoded pixel -> per source pixel
                 ratio = (ratio[0] * width / sizes[i][0], ratio[1] * height / sizes[i][1])
                 width, height = sizes[i]
-            shoots = postprocess_image(outputs[i], self.conf, self.iou, self.max_det)
+            shoots = postprocess_image(outputs[i], self.conf, self.iou, self.max_det,
+                                       agnostic=self.agnostic,
+                                       fuse_keypoints=self.fuse_keypoints)
             results.append(Results(
                 image=names[i] if names else f"array_{i}", width=width, height=height,
                 shoots=scale_shoots(shoots, ratio, pad, width, height), kpt_conf=self.kpt_conf,

@@ -5,13 +5,15 @@ occlusion breakdowns, APK and NME need the matching itself. Definitions: DESIGN.
 
     evaluator = Evaluator(sigmas=dataset.eval_oks_sigmas)
     for shoots, predictions, image_id, lighting in images:
-        evaluator.update(shoots, predictions, image_id, lighting)
+        evaluator.update(shoots, predictions, image_id, lighting)  # + depth_mm=, camera=
     metrics = evaluator.compute()
     print(format_metrics(metrics))
 
-- :mod:`~yolopc.metrics.keypoints`: OKS, normalised keypoint errors, APK and NME
+- :mod:`~yolopc.metrics.keypoints`: OKS, normalised keypoint errors, APK and NME, the picking
+  point's error, the keypoint layout's spread ratio and R^2
 - :mod:`~yolopc.metrics.matching`: IoU and the greedy COCO matching with its ignore rule
 - :mod:`~yolopc.metrics.detection`: :class:`Predictions`, AP, precision and recall of a set
+- :mod:`~yolopc.metrics.confusion`: which grade each shoot was detected as
 - :mod:`~yolopc.metrics.breakdown`: :class:`Evaluator`, lighting and occlusion, tables
 - :mod:`~yolopc.metrics.coco_files`: COCO ground truth and results files
 """

@@ -14,13 +14,14 @@ Only bins and levels that occur are reported, in the order of ``schema.LIGHTING_
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from yolopc import schema
 from yolopc.data.formats import Shoots
+from yolopc.metrics.confusion import MISSED, grade_confusion
 from yolopc.metrics.detection import (
     MAX_DETECTIONS,
     ClassCandidates,
@@ -29,6 +30,8 @@ from yolopc.metrics.detection import (
     prepare_image,
     summarise,
 )
+from yolopc.metrics.keypoints import PICKING_POINT
+from yolopc.pose.depth import back_project_points
 
 LIGHTING_ORDER: tuple[str, ...] = tuple(name for name, _, _ in schema.LIGHTING_BINS) + (
     schema.LIGHTING_OUT_OF_RANGE,
@@ -56,7 +59,8 @@ class Evaluator:
     image and class, highest scores first. ``breakdowns``: also compute the ``lighting`` and
     ``occlusion`` breakdowns (a few times the cost of the overall metrics).
 
-    Usage: ``evaluator.update(shoots, predictions, image_id, lighting)`` for every image, then
+    Usage: ``evaluator.update(shoots, predictions, image_id, lighting)`` for every image
+    (with ``depth_mm=..., camera=...`` where it has a depth map), then
     ``metrics = evaluator.compute()`` and ``print(format_metrics(metrics))``.
     """
 
@@ -84,6 +88,8 @@ class Evaluator:
         pred: Predictions,
         image_id: int | str | None = None,
         lighting: str | None = None,
+        depth_mm: np.ndarray | None = None,
+        camera: Mapping[str, float] | None = None,
     ) -> None:
         """Add one image: its ground truth and its detections (shapes in :class:`Predictions`).
 
@@ -93,6 +99,11 @@ class Evaluator:
         such an image counts overall but in no lighting bin. Each ground truth's occlusion level
         comes from ``gt.occlusion`` (``schema.occlusion_level``; NaN, or no occlusion array at
         all, is ``unknown``).
+
+        ``depth_mm`` (H, W) in the camera's depth unit and ``camera`` (fx, fy, cx, cy, optionally
+        width, height and depth_unit), both or neither: every true and predicted picking point is
+        back-projected now (:func:`yolopc.pose.depth.back_project_points`, 5 x 5 median window)
+        for ``picking_point_mm``; the depth map itself is not kept.
         """
         image_id = len(self._images) if image_id is None else image_id
         if image_id in self._ids:
@@ -105,6 +116,7 @@ class Evaluator:
             raise ValueError(f"image {image_id!r}: lighting must be one of {LIGHTING_ORDER} "
                              f"or None, found {lighting!r}")
         gt, pred = _checked_shoots(gt, image_id), _checked_predictions(pred, image_id)
+        gt_mm, pred_mm = _picking_points_mm(gt, pred, depth_mm, camera, image_id)
         occlusion = np.asarray(
             [schema.occlusion_level(None if np.isnan(o) else float(o)) for o in gt.occlusion],
             dtype=object,
@@ -112,19 +124,23 @@ class Evaluator:
         self._ids.add(image_id)
         self._images.append(
             _Image(image_id, lighting, gt, pred, occlusion,
-                   prepare_image(gt, pred, self.sigmas, self.max_detections))
+                   prepare_image(gt, pred, self.sigmas, self.max_detections, gt_mm, pred_mm))
         )
 
     def compute(self) -> dict:
         """The metrics of every image added (see :func:`yolopc.metrics.detection.summarise`).
 
-        Adds ``lighting`` {bin: metrics} and ``occlusion`` {level: metrics}, each with its own
-        ``per_class``, when ``breakdowns`` is on. Every value is a plain int, float or dict.
+        Adds ``grade_confusion`` at the best-F1 confidence ``box_conf``
+        (:func:`yolopc.metrics.confusion.grade_confusion`), and ``lighting`` {bin: metrics} and
+        ``occlusion`` {level: metrics}, each with its own ``per_class`` (but no grade
+        confusion), when ``breakdowns`` is on. Every value is a plain int, float or dict.
         """
         images = sorted(self._images, key=lambda image: image.image_id)
         inputs = [(i.gt, i.pred, i.candidates) for i in images]
         outcomes = evaluate_images(inputs)
         metrics = summarise(outcomes)
+        metrics["grade_confusion"] = grade_confusion([(i.gt, i.pred) for i in images],
+                                                     metrics["box_conf"])
         if not self.breakdowns:
             return metrics
         metrics["lighting"] = {
@@ -156,6 +172,26 @@ def compute_metrics(
     for index, (gt, pred) in enumerate(zip(ground_truth, predictions)):
         evaluator.update(gt, pred, index, None if lighting is None else lighting[index])
     return evaluator.compute()
+
+
+def _picking_points_mm(
+    gt: Shoots,
+    pred: Predictions,
+    depth_mm: np.ndarray | None,
+    camera: Mapping[str, float] | None,
+    image_id: int | str,
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(N, 3) and (M, 3) picking points of the ground truths and detections in mm (camera
+    frame, NaN where there is no valid depth), or (None, None) without a depth map."""
+    if (depth_mm is None) != (camera is None):
+        raise ValueError(f"image {image_id!r}: depth_mm and camera go together")
+    if depth_mm is None:
+        return None, None
+    try:
+        return (back_project_points(gt.keypoints[:, PICKING_POINT, :2], depth_mm, camera),
+                back_project_points(pred.keypoints[:, PICKING_POINT, :2], depth_mm, camera))
+    except ValueError as error:
+        raise ValueError(f"image {image_id!r}: {error}") from None
 
 
 def _checked_shoots(gt: Shoots, image_id: int | str) -> Shoots:
@@ -215,7 +251,9 @@ def format_metrics(metrics: dict) -> str:
     """Readable tables: overall and per class, then by lighting, then by occlusion x class.
 
     Values of -1 (nothing to judge) print as ``-``. AP, P and R are fractions, APK a percentage,
-    NME a fraction of the box size ``sqrt(w * h)``.
+    NME a fraction of the box size ``sqrt(w * h)``. The picking point's error is in pixels of
+    the original image (and mm in 3D, shown when some image had a depth map); then the
+    keypoint layout's spread ratio and R^2, and the grade confusion.
     """
     lines = [f"{metrics['images']} images, {metrics['instances']} instances; P and R at "
              f"confidence {_value(metrics['box_conf'])} (best mean F1 {_value(metrics['box_F1'])})"]
@@ -226,6 +264,10 @@ def format_metrics(metrics: dict) -> str:
     lines.append("NME per keypoint: " + ", ".join(
         f"{name} {_value(value)}" for name, value in metrics["nme_per_keypoint"].items()
     ))
+    lines += ["", "Picking point error (px: original image; mm: 3D) and keypoint layout "
+                  "(spread: predicted / true; R^2 against the mean layout)"]
+    lines += _picking_table(metrics)
+    lines += ["", *_confusion_table(metrics["grade_confusion"])]
     if metrics.get("lighting"):
         columns = ("images", "instances", *_SUMMARY_COLUMNS[2:])
         lines += ["", "By lighting (mean grey level of each image)"]
@@ -241,6 +283,40 @@ def format_metrics(metrics: dict) -> str:
             for name, scope in [("all", entry), *entry["per_class"].items()]
         ])
     return "\n".join(lines)
+
+
+def _picking_table(metrics: dict) -> list[str]:
+    """Picking point error, spread ratio and layout R^2: overall and per class."""
+    with_mm = metrics["picking_point_mm"]["count"] > 0
+    header = ["class", "px median", "px p90", "px n"]
+    header += ["mm median", "mm p90", "mm n", "no depth"] if with_mm else []
+    header += ["spread ratio", "layout R^2"]
+    rows = []
+    for name, entry in [("all", metrics), *metrics["per_class"].items()]:
+        px, mm = entry["picking_point_px"], entry["picking_point_mm"]
+        row = [name, _length(px["median"]), _length(px["p90"]), str(px["count"])]
+        if with_mm:
+            row += [_length(mm["median"]), _length(mm["p90"]), str(mm["count"]),
+                    str(mm["no_depth"])]
+        rows.append(row + [_value(entry["kpt_spread_ratio"]), _value(entry["kpt_layout_r2"])])
+    return _table(header, rows)
+
+
+def _confusion_table(confusion: dict) -> list[str]:
+    """The grade-confusion matrix: true grades in rows, detected grades in columns."""
+    grades = list(confusion["false_positives"])
+    both = confusion["double_graded"]
+    lines = [f"Grade confusion at confidence {_value(confusion['conf'])} (any grade matched at "
+             f"IoU 0.5; rows: true grade); {both} shoot{'s' if both != 1 else ''} detected as "
+             "both grades"]
+    rows = [[truth, *(str(counts[g]) for g in grades), str(counts[MISSED])]
+            for truth, counts in confusion["matrix"].items()]
+    rows.append(["false positive", *(str(confusion["false_positives"][g]) for g in grades), ""])
+    return lines + _table(["true \\ detected", *grades, MISSED], rows)
+
+
+def _length(value: float) -> str:
+    return "-" if value == -1 else f"{value:.1f}"
 
 
 def _cells(entry: dict, keys: tuple[str, ...]) -> list[str]:

@@ -10,7 +10,9 @@ The pipeline, for every image and class:
    0.5 (:class:`ClassOutcome`);
 3. :func:`summarise` pools the outcomes of many images per class: 101-point interpolated AP at
    0.50:0.05:0.95 as pycocotools' ``accumulate``, precision and recall at the best mean F1,
-   APK and NME (:mod:`yolopc.metrics.keypoints`).
+   APK and NME, the picking point's error in pixels (and in millimetres where the image has
+   a depth map) and how well the keypoint layout follows each shoot
+   (:mod:`yolopc.metrics.keypoints`).
 
 A value with nothing to judge (a class without ground truth, a bucket without matches) is -1, as
 pycocotools reports it; means over classes skip those.
@@ -26,10 +28,14 @@ import numpy as np
 from yolopc import schema
 from yolopc.data.formats import Shoots
 from yolopc.metrics.keypoints import (
+    distance_summary,
     keypoint_similarity,
     keypoint_summary,
     labelled_slots,
+    layout_summary,
     normalised_errors,
+    picking_point_distances,
+    relative_layout,
 )
 from yolopc.metrics.matching import IOU_THRESHOLDS, box_iou, match_greedy_many
 
@@ -75,6 +81,8 @@ class ClassCandidates:
     iou: np.ndarray  # (D, G)
     oks: np.ndarray  # (D, G)
     labelled: np.ndarray  # (G,) number of labelled keypoints of each ground truth
+    gt_mm: np.ndarray | None = None  # (G, 3) picking points in mm (NaN: no depth); None: no map
+    det_mm: np.ndarray | None = None  # (D, 3) the same for the detections
 
 
 @dataclass
@@ -90,6 +98,11 @@ class ClassOutcome:
     pose_instances: int  # regular ground truths for pose AP (box ones with a labelled keypoint)
     oks: np.ndarray  # (P,) OKS of each ground truth matched at IoU 0.5 with its detection
     errors: np.ndarray  # (P, 6) their normalised keypoint errors, NaN where not labelled
+    picking_px: np.ndarray  # (P,) picking point error in pixels, NaN where not labelled
+    picking_mm: np.ndarray  # (P,) 3D picking point error in mm, NaN where not measured
+    no_depth: int  # pairs of images with a depth map left out of picking_mm: no valid depth
+    layout_true: np.ndarray  # (P, 6, 2) relative_layout of the ground truths, NaN: not labelled
+    layout_pred: np.ndarray  # (P, 6, 2) of their detections, each in its own box, NaN likewise
 
     @classmethod
     def concatenate(cls, outcomes: list[ClassOutcome]) -> ClassOutcome:
@@ -107,13 +120,31 @@ class ClassOutcome:
             errors=np.concatenate(
                 [np.zeros((0, schema.NUM_KEYPOINTS))] + [o.errors for o in outcomes]
             ),
+            picking_px=np.concatenate([np.zeros(0)] + [o.picking_px for o in outcomes]),
+            picking_mm=np.concatenate([np.zeros(0)] + [o.picking_mm for o in outcomes]),
+            no_depth=sum(o.no_depth for o in outcomes),
+            layout_true=np.concatenate([_NO_LAYOUT] + [o.layout_true for o in outcomes]),
+            layout_pred=np.concatenate([_NO_LAYOUT] + [o.layout_pred for o in outcomes]),
         )
 
 
+_NO_LAYOUT = np.zeros((0, schema.NUM_KEYPOINTS, 2))
+
+
 def prepare_image(
-    gt: Shoots, pred: Predictions, sigmas: np.ndarray, max_detections: int = MAX_DETECTIONS
+    gt: Shoots,
+    pred: Predictions,
+    sigmas: np.ndarray,
+    max_detections: int = MAX_DETECTIONS,
+    gt_mm: np.ndarray | None = None,
+    pred_mm: np.ndarray | None = None,
 ) -> list[ClassCandidates]:
-    """Per class: sorted, truncated detections and their IoU and OKS with the ground truths."""
+    """Per class: sorted, truncated detections and their IoU and OKS with the ground truths.
+
+    ``gt_mm`` (N, 3) and ``pred_mm`` (M, 3): the picking points of the ground truths and of
+    the detections in the camera frame, mm, NaN where there is no valid depth; None (both)
+    when the image has no depth map.
+    """
     candidates = []
     for class_id in range(schema.NUM_CLASSES):
         gt_index = np.flatnonzero(gt.classes == class_id)
@@ -132,6 +163,8 @@ def prepare_image(
                     sigmas,
                 ),
                 labelled=labelled_slots(gt_keypoints, OWNED[class_id]).sum(axis=1),
+                gt_mm=None if gt_mm is None else gt_mm[gt_index],
+                det_mm=None if pred_mm is None else pred_mm[det_index],
             )
         )
     return candidates
@@ -167,7 +200,10 @@ def evaluate_images(
         match = box_matches[0][det]
         keep = ~box_ignore[g][match] & (c.labelled[match] > 0)
         det, match = det[keep], match[keep]
-        rows = c.gt_index[match]
+        rows, dets = c.gt_index[match], c.det_index[det]
+        pred_xy, gt_keypoints = pred.keypoints[dets, :, :2], gt.keypoints[rows]
+        picking_px = picking_point_distances(pred_xy, gt_keypoints, OWNED[class_id])
+        picking_mm, no_depth = _picking_mm(c, det, match, ~np.isnan(picking_px))
         outcomes[index].append(
             ClassOutcome(
                 scores=c.scores,
@@ -178,13 +214,40 @@ def evaluate_images(
                 box_instances=int((~box_ignore[g]).sum()),
                 pose_instances=int((~pose_ignore[g]).sum()),
                 oks=c.oks[det, match],
-                errors=normalised_errors(
-                    pred.keypoints[c.det_index[det], :, :2], gt.keypoints[rows], gt.boxes[rows],
-                    OWNED[class_id],
-                ),
+                errors=normalised_errors(pred_xy, gt_keypoints, gt.boxes[rows], OWNED[class_id]),
+                picking_px=picking_px,
+                picking_mm=picking_mm,
+                no_depth=no_depth,
+                **_layouts(pred_xy, pred.boxes[dets], gt_keypoints, gt.boxes[rows],
+                           OWNED[class_id]),
             )
         )
     return outcomes
+
+
+def _picking_mm(
+    c: ClassCandidates, det: np.ndarray, match: np.ndarray, labelled: np.ndarray
+) -> tuple[np.ndarray, int]:
+    """(P,) 3D picking point error in mm of the pairs (``det``, ``match``) into ``c``, NaN
+    where not measured, and how many pairs with a ``labelled`` (P,) picking point had no
+    valid depth at either point (0 without a depth map)."""
+    if c.gt_mm is None or c.det_mm is None:
+        return np.full(len(det), np.nan), 0
+    error = np.linalg.norm(c.det_mm[det] - c.gt_mm[match], axis=-1)
+    error = np.where(labelled, error, np.nan)
+    return error, int((labelled & np.isnan(error)).sum())
+
+
+def _layouts(pred_xy: np.ndarray, pred_boxes: np.ndarray, gt_keypoints: np.ndarray,
+             gt_boxes: np.ndarray, owned: np.ndarray) -> dict[str, np.ndarray]:
+    """``layout_true`` and ``layout_pred`` (P, 6, 2) of matched pairs, NaN where the ground
+    truth's slot is not labelled (see :func:`~yolopc.metrics.keypoints.relative_layout`)."""
+    labelled = labelled_slots(gt_keypoints, owned)[..., None]
+    return {
+        "layout_true": np.where(labelled, relative_layout(gt_keypoints[..., :2], gt_boxes),
+                                np.nan),
+        "layout_pred": np.where(labelled, relative_layout(pred_xy, pred_boxes), np.nan),
+    }
 
 
 def average_precision(
@@ -255,9 +318,12 @@ def summarise(outcomes: list[list[ClassOutcome]]) -> dict:
 
     Returns the flat keys ``images``, ``instances``, ``box_P``, ``box_R``, ``box_F1``,
     ``box_conf``, ``box_AP50``, ``box_AP50_95``, ``pose_AP50``, ``pose_AP50_95``, ``APK``,
-    ``NME``, ``nme_per_keypoint`` and ``per_class`` (class name -> the same keys but ``images``
-    and ``box_conf``). Means over classes skip classes without ground truth (-1), as
-    pycocotools' mAP does; APK and NME pool the matched ground truths of all classes.
+    ``NME``, ``nme_per_keypoint``, ``picking_point_px`` and ``picking_point_mm`` (see
+    :func:`_picking_keys`), ``kpt_spread_ratio``, ``kpt_spread_per_keypoint`` and
+    ``kpt_layout_r2`` (:func:`~yolopc.metrics.keypoints.layout_summary`), and ``per_class``
+    (class name -> the same keys but ``images`` and ``box_conf``). Means over classes skip
+    classes without ground truth (-1), as pycocotools' mAP does; the keypoint keys pool the
+    matched ground truths of all classes.
     """
     pooled = [
         ClassOutcome.concatenate([image[k] for image in outcomes])
@@ -281,7 +347,7 @@ def summarise(outcomes: list[list[ClassOutcome]]) -> dict:
             "box_F1": float(f1[k]),
             **_ap_keys("box", box),
             **_ap_keys("pose", pose),
-            **keypoint_summary(p.oks, p.errors, tuple(np.flatnonzero(OWNED[k]).tolist())),
+            **_keypoint_keys(p, tuple(np.flatnonzero(OWNED[k]).tolist())),
         }
     metrics: dict = {"images": len(outcomes), "instances": sum(p.box_instances for p in pooled)}
     for key in ("box_P", "box_R", "box_F1", "box_AP50", "box_AP50_95", "pose_AP50",
@@ -290,10 +356,31 @@ def summarise(outcomes: list[list[ClassOutcome]]) -> dict:
         metrics[key] = float(np.mean(defined)) if defined else -1.0
     metrics["box_conf"] = conf
     everything = ClassOutcome.concatenate(pooled)
-    metrics.update(keypoint_summary(everything.oks, everything.errors,
-                                    tuple(range(schema.NUM_KEYPOINTS))))
+    metrics.update(_keypoint_keys(everything, tuple(range(schema.NUM_KEYPOINTS))))
     metrics["per_class"] = per_class
     return metrics
+
+
+def _keypoint_keys(outcome: ClassOutcome, slots: tuple[int, ...]) -> dict:
+    """APK, NME, picking point and layout keys of pooled outcomes, per-slot keys for ``slots``."""
+    return {
+        **keypoint_summary(outcome.oks, outcome.errors, slots),
+        **_picking_keys(outcome),
+        **layout_summary(outcome.layout_true, outcome.layout_pred, slots),
+    }
+
+
+def _picking_keys(outcome: ClassOutcome) -> dict:
+    """``picking_point_px``: median, p90, mean and count of the picking point's error in the
+    original image's pixels over the matched pairs whose picking point is labelled;
+    ``picking_point_mm``: the same for the 3D error in mm, over the pairs of images with a
+    depth map where both points have a valid depth, plus ``no_depth``, the pairs of such images
+    left out because one of them has none. Without any depth map: -1, count 0, no_depth 0."""
+    return {
+        "picking_point_px": distance_summary(outcome.picking_px),
+        "picking_point_mm": {**distance_summary(outcome.picking_mm),
+                             "no_depth": outcome.no_depth},
+    }
 
 
 def _ap_keys(task: str, precision: np.ndarray | None) -> dict[str, float]:

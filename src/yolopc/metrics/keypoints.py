@@ -1,4 +1,5 @@
-"""Keypoint similarity and error: OKS as pycocotools computes it, normalised error, APK and NME.
+"""Keypoint similarity and error: OKS as pycocotools computes it, normalised error, APK and NME;
+the picking point's error; the keypoint layout's spread ratio and R^2.
 
 Shapes and units:
 
@@ -111,3 +112,102 @@ def keypoint_summary(oks: np.ndarray, errors: np.ndarray, slots: tuple[int, ...]
             for s in slots
         },
     }
+
+
+# --- picking point and keypoint layout ------------------------------------------
+
+PICKING_POINT = schema.KEYPOINT_INDEX["picking_point"]
+
+
+def picking_point_distances(
+    pred_xy: np.ndarray, gt_keypoints: np.ndarray, owned: np.ndarray
+) -> np.ndarray:
+    """(P,) pixels: ``||p - g||`` of the picking point of each matched pair.
+
+    Rows pair as in :func:`normalised_errors`; NaN where the ground truth's picking point is
+    not labelled.
+    """
+    distance = np.linalg.norm(pred_xy[:, PICKING_POINT] - gt_keypoints[:, PICKING_POINT, :2],
+                              axis=-1)
+    return np.where(labelled_slots(gt_keypoints, owned)[:, PICKING_POINT], distance, np.nan)
+
+
+def distance_summary(distances: np.ndarray) -> dict:
+    """``median``, ``p90`` (linear interpolation), ``mean`` and ``count`` of the finite values
+    of ``distances`` (N,), in their own unit; -1 and count 0 when there is none."""
+    finite = distances[np.isfinite(distances)]
+    if len(finite) == 0:
+        return {"median": -1.0, "p90": -1.0, "mean": -1.0, "count": 0}
+    return {"median": float(np.median(finite)), "p90": float(np.percentile(finite, 90)),
+            "mean": float(finite.mean()), "count": int(len(finite))}
+
+
+def relative_layout(xy: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """(P, 6, 2) keypoints relative to their own box, in box units.
+
+    ``xy``: (P, 6, 2) pixels; ``boxes``: (P, 4) xyxy pixels. Returns
+    ``(xy - centre(box)) / sqrt(w * h)`` of each row's box.
+    """
+    centre = (boxes[:, None, :2] + boxes[:, None, 2:]) / 2.0
+    size = np.sqrt((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]))
+    return (xy - centre) / size[:, None, None]
+
+
+def layout_spread(layout: np.ndarray) -> np.ndarray:
+    """(6,) per slot: ``sqrt(trace(covariance))`` of the positions ``layout`` (P, 6, 2) over
+    the rows where the slot is not NaN (population covariance); NaN for a slot with fewer than
+    2 such rows."""
+    labelled = ~np.isnan(layout[..., 0])
+    counts = labelled.sum(axis=0)
+    squares = np.where(labelled, ((layout - _slot_mean(layout)) ** 2).sum(axis=-1), 0.0)
+    variance = squares.sum(axis=0) / np.maximum(counts, 1)
+    return np.where(counts >= 2, np.sqrt(variance), np.nan)
+
+
+def _slot_mean(layout: np.ndarray) -> np.ndarray:
+    """(6, 2) mean position of each slot over the rows where it is not NaN (0 where none)."""
+    labelled = ~np.isnan(layout[..., 0])
+    total = np.where(labelled[..., None], layout, 0.0).sum(axis=0)
+    return total / np.maximum(labelled.sum(axis=0), 1)[:, None]
+
+
+def layout_summary(layout_true: np.ndarray, layout_pred: np.ndarray,
+                   slots: tuple[int, ...]) -> dict:
+    """Does the model follow each shoot's own layout, or predict one mean layout?
+
+    ``layout_true`` and ``layout_pred``: (P, 6, 2) :func:`relative_layout` of the matched
+    ground truths and their detections (each in its own box), NaN where the ground-truth slot
+    is not labelled; ``slots``: the slot indices to report.
+
+    Returns ``kpt_spread_per_keypoint`` (keypoint name -> predicted / true
+    :func:`layout_spread`), ``kpt_spread_ratio`` (their mean over the slots where it is
+    defined: 1 when the predictions vary from shoot to shoot as much as the shoots do, 0 for
+    one fixed layout) and ``kpt_layout_r2`` (``1 - sum ||pred - true||^2 / sum ||true -
+    mean_slot(true)||^2``, pooled over the slots with at least 2 instances: 1 is perfect, 0 no
+    better than the mean layout, below 0 worse). A ratio needs at least 2 instances of its slot
+    and a true spread above 0; anything undefined is -1.
+    """
+    true_spread, pred_spread = layout_spread(layout_true), layout_spread(layout_pred)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = np.where(true_spread > 0, pred_spread / true_spread, np.nan)
+    defined = [float(ratios[s]) for s in slots if np.isfinite(ratios[s])]
+    return {
+        "kpt_spread_ratio": float(np.mean(defined)) if defined else -1.0,
+        "kpt_spread_per_keypoint": {
+            schema.KEYPOINT_NAMES[s]: float(ratios[s]) if np.isfinite(ratios[s]) else -1.0
+            for s in slots
+        },
+        "kpt_layout_r2": _layout_r2(layout_true, layout_pred, np.isfinite(true_spread)),
+    }
+
+
+def _layout_r2(layout_true: np.ndarray, layout_pred: np.ndarray, slots: np.ndarray) -> float:
+    """Pooled R^2 of the predicted layout over the ``slots`` (6,) bool; -1 when undefined."""
+    if not slots.any():
+        return -1.0
+    true, pred = layout_true[:, slots], layout_pred[:, slots]
+    labelled = ~np.isnan(true[..., 0])
+    mean = _slot_mean(layout_true)[slots]
+    total = float(np.where(labelled, ((true - mean) ** 2).sum(axis=-1), 0.0).sum())
+    residual = float(np.where(labelled, ((pred - true) ** 2).sum(axis=-1), 0.0).sum())
+    return 1.0 - residual / total if total > 0 else -1.0

@@ -120,6 +120,26 @@ def back_project(u: float, v: float, depth_mm: np.ndarray, camera: Mapping[str, 
     return (None, reason) if point is None else (_listed(point), None)
 
 
+def back_project_points(points_xy: np.ndarray, depth_mm: np.ndarray,
+                        camera: Mapping[str, float], window: int = 5) -> np.ndarray:
+    """Many pixel positions at once: (N, 2) (x right, y down, pixels) -> (N, 3) [X, Y, Z] mm.
+
+    The points of :func:`back_project` (same depth map, camera and window), unrounded, with a
+    row of NaN where a position has no 3D point (not finite, outside the map, no valid depth
+    in its window).
+    """
+    depth = _depth_map(depth_mm)
+    intrinsics = _intrinsics(camera, depth)
+    window = _check_window(window)
+    points = np.asarray(points_xy, np.float64).reshape(-1, 2)
+    out = np.full((len(points), 3), np.nan)
+    for i, (u, v) in enumerate(points):
+        point, _ = _point(float(u), float(v), depth, intrinsics, window)
+        if point is not None:
+            out[i] = point
+    return out
+
+
 def _up_direction(gravity: Sequence[float] | None) -> np.ndarray:
     """Unit "up" in the camera frame: -gravity normalised, or the camera's -Y axis."""
     if gravity is None:

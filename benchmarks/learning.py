@@ -26,6 +26,16 @@ split by ``yolopc val`` (Ultralytics' predictions as a COCO results file through
 A variant's ``model.KEY=VALUE`` changes the network's ``ModelConfig`` (the run starts from an
 untrained checkpoint of that network); every other key is a ``TrainConfig`` setting.
 
+Long schedules and larger inputs are the same command with more data and epochs, e.g.
+``--synth 1200 --test-count 120 --epochs 150 --imgsz 640`` (``--augment 1600`` grows the
+synthetic train split as the paper grows its 630 photos); with ``--resume`` a yolopc run that
+was interrupted continues from its ``last.pt`` instead of starting again.
+
+Besides the curves above, every epoch records the error of each keypoint
+(``nme_per_keypoint/NAME``), the picking point's error in pixels (``picking_point_px/...``) and
+the layout spread (``kpt_spread_ratio``: the spread of the predicted keypoints around their
+box over that of the true ones; 0 is one mean layout for every shoot).
+
 ``--minutes M`` trains each model for about M minutes instead (``time_limit`` for yolopc,
 ``time`` for Ultralytics) and skips the per-epoch scoring of the peers, which would eat into
 their budget. ``--append`` keeps the runs of an earlier call in the JSON (same data and
@@ -55,10 +65,11 @@ import torch
 
 from peers import is_peer, offline_ultralytics, ultralytics_predictions
 from yolopc.config import TrainConfig, parse_overrides
+from yolopc.data.augment import augment_dataset, format_augment_report
 from yolopc.data.convert import ConvertOptions, convert_labelme
 from yolopc.data.formats import load_dataset_yaml
 from yolopc.data.synth import synthesize
-from yolopc.engine.fit import fit
+from yolopc.engine.fit import fit, metric_columns
 from yolopc.metrics import Evaluator, Predictions, load_coco_ground_truth
 from yolopc.metrics.coco_files import coco_results
 from yolopc.models.checkpoint import checkpoint_dict, save_checkpoint
@@ -67,8 +78,12 @@ from yolopc.models.yolo_pose import preset as yolo_preset
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CONF, IOU, MAX_DET = 0.001, 0.65, 300
-CURVES = ("box_AP50", "pose_AP50", "APK", "NME")
-TEST_COLUMNS = ("box_AP50", "box_AP50_95", "pose_AP50", "pose_AP50_95", "APK", "NME")
+CURVES = ("box_AP50", "pose_AP50", "APK", "NME", "kpt_spread_ratio", "picking_point_px/median")
+DETAIL_PREFIXES = ("nme_per_keypoint/", "picking_point_px/", "picking_point_mm/", "kpt_")
+"""Per-epoch columns recorded beside ``CURVES``: the error of each keypoint, the picking point's
+error in pixels (and mm with depth) and the layout spread."""
+TEST_COLUMNS = ("box_AP50", "box_AP50_95", "pose_AP50", "pose_AP50_95", "APK", "NME",
+                "kpt_spread_ratio", "picking_point_px/median")
 SETTINGS = ("data", "epochs", "imgsz", "batch", "workers", "threads", "seed", "minutes")
 """Settings that every run of one JSON shares (checked by ``--append``)."""
 
@@ -76,17 +91,23 @@ SETTINGS = ("data", "epochs", "imgsz", "batch", "workers", "threads", "seed", "m
 # --- data ------------------------------------------------------------------------------
 
 
-def synthetic_dataset(folder: Path, images: int, size: tuple[int, int], seed: int) -> Path:
+def synthetic_dataset(folder: Path, images: int, size: tuple[int, int], seed: int,
+                      test_count: int | None = None, augment: int = 0) -> Path:
     """``images`` synthetic scenes (normal difficulty), converted with a test hold-out of
-    12.5% and 15% of the rest for val; returns the dataset.yaml. Reused when it exists."""
+    ``test_count`` scenes (default 12.5%) and 15% of the rest for val, the train split grown
+    to ``augment`` images by the paper's offline augmentation when it is above 0 (the paper:
+    630 originals to 1600); returns the dataset.yaml. Reused when it exists."""
     yaml_path = folder / "dataset" / "dataset.yaml"
     if yaml_path.exists():
         return yaml_path
     synthesize(folder / "labelme", images, seed=seed, size=size, difficulty="normal")
+    split = ({"test_count": test_count} if test_count is not None else {"test_ratio": 0.125})
     report = convert_labelme(folder / "labelme", folder / "dataset",
-                             ConvertOptions(test_ratio=0.125, val_ratio=0.15, seed=seed),
-                             progress=False)
+                             ConvertOptions(val_ratio=0.15, seed=seed, **split), progress=False)
     print(f"dataset: {report.images} images, {report.shoots} shoots ({folder / 'dataset'})")
+    if augment:
+        grown = augment_dataset(folder / "dataset", augment, seed=seed, progress=False)
+        print(format_augment_report(grown))
     return yaml_path
 
 
@@ -107,6 +128,15 @@ def score(predictions: dict[str, Predictions], truth: dict[str, Any],
     return evaluator.compute()
 
 
+def epoch_record(columns: dict[str, Any]) -> dict[str, float | None]:
+    """The per-epoch values the harness keeps, from flat metric columns (results.csv's, or
+    :func:`~yolopc.engine.fit.metric_columns` of the metrics): ``CURVES`` and every column
+    under ``DETAIL_PREFIXES``."""
+    keys = list(CURVES) + [k for k in columns if k.startswith(DETAIL_PREFIXES)
+                           and k not in CURVES]
+    return {key: _number(columns.get(key)) for key in keys}
+
+
 def yolopc_val(arguments: list[str], folder: Path) -> dict[str, Any]:
     """Run ``yolopc val ARGUMENTS --json`` and return the metrics it prints."""
     command = [sys.executable, "-m", "yolopc.cli", "val", *arguments, "--json",
@@ -120,7 +150,7 @@ def yolopc_val(arguments: list[str], folder: Path) -> dict[str, Any]:
 # --- yolopc ----------------------------------------------------------------------------
 
 
-def _number(text: str | None) -> float | None:
+def _number(text: str | float | None) -> float | None:
     return None if text in (None, "") else float(text)
 
 
@@ -137,10 +167,13 @@ def run_ours(preset: str, label: str, overrides: dict[str, Any], data: Path,
     """Train a yolopc preset with ``fit``; its epochs from results.csv, its test metrics from
     ``yolopc val``. Overrides named ``model.KEY`` change the network's ModelConfig."""
     folder = runs / "yolopc" / _folder_name(label)
-    shutil.rmtree(folder, ignore_errors=True)
+    interrupted = folder / "weights" / "last.pt"
+    resume = args.resume and interrupted.is_file()
+    if not resume:
+        shutil.rmtree(folder, ignore_errors=True)
     changes = {k.removeprefix("model."): v for k, v in overrides.items() if k.startswith("model.")}
     settings = {k: v for k, v in overrides.items() if not k.startswith("model.")}
-    if changes:
+    if changes and not resume:
         settings["weights"] = str(initial_weights(preset, changes, folder.with_name(
             folder.name + "_init.pt"), args.seed))
     config = TrainConfig(data=str(data), model=preset, epochs=args.epochs, imgsz=args.imgsz,
@@ -148,6 +181,9 @@ def run_ours(preset: str, label: str, overrides: dict[str, Any], data: Path,
                          project=str(folder.parent), name=folder.name, exist_ok=True,
                          patience=0, time_limit=args.minutes or 0.0)
     config = config.with_overrides(settings)
+    if resume:  # the interrupted run's own settings come back from its checkpoint
+        print(f"== resuming {label} from {interrupted}", flush=True)
+        config = TrainConfig(resume=str(interrupted))
     torch.set_num_threads(args.threads)
     started = time.perf_counter()
     run = fit(config, progress=False)
@@ -160,7 +196,7 @@ def run_ours(preset: str, label: str, overrides: dict[str, Any], data: Path,
         epochs.append({
             "epoch": int(row["epoch"]), "epoch_seconds": float(row["seconds"]),
             "seconds": round(elapsed, 1), "loss": _number(row.get("train/loss")),
-            **{key: _number(row.get(key)) for key in CURVES},
+            **epoch_record(row),
             "grad": {k.removeprefix("grad/"): float(v) for k, v in row.items()
                      if k.startswith("grad/") and v != ""},
             "positives": {k.removeprefix("pos/"): float(v) for k, v in row.items()
@@ -281,7 +317,7 @@ class PeerProbe:
         if self.score_epochs:
             metrics = score(ultralytics_predictions(Path(trainer.last), self.val_images,
                                                     self.args.imgsz), self.truth, self.sigmas)
-            record.update({key: metrics[key] for key in CURVES})
+            record.update(epoch_record(metric_columns(metrics)))
         self.epochs.append(record)
         self.grad_sums, self.grad_steps = {}, 0
         self.positive_sums, self.positive_batches = {}, 0
@@ -357,6 +393,10 @@ def _cell(value: float | None, key: str) -> str:
     return f"{value:.1f}" if key == "APK" else f"{value:.3f}"
 
 
+HEADINGS = {"kpt_spread_ratio": "spread", "picking_point_px/median": "pick px"}
+"""Short table headings of long metric names."""
+
+
 def table_cells(row: dict[str, Any]) -> list[str]:
     """The cells of one run: its test metrics, the best val box AP50 and its epoch, seconds
     per epoch, epochs, gradient norm at the first epoch (total and stem)."""
@@ -365,14 +405,15 @@ def table_cells(row: dict[str, Any]) -> list[str]:
     best = max(curve) if curve else (None, None)
     per_epoch = sum(e["epoch_seconds"] for e in epochs) / max(len(epochs), 1)
     grad0 = epochs[0]["grad"] if epochs else {}
-    return ([row["label"]] + [_cell(row["test"].get(c), c) for c in TEST_COLUMNS]
+    test = metric_columns(row["test"])
+    return ([row["label"]] + [_cell(test.get(c), c) for c in TEST_COLUMNS]
             + ["-" if best[0] is None else f"{best[0]:.3f}@{best[1]}", f"{per_epoch:.1f}",
                str(len(epochs)), f"{grad0.get('total', float('nan')):.3g}",
                f"{grad0.get('stem', float('nan')):.3g}"])
 
 
-TABLE_HEAD = ["model", *TEST_COLUMNS, "val AP50 max", "s/epoch", "epochs", "grad0 total",
-              "grad0 stem"]
+TABLE_HEAD = ["model", *(HEADINGS.get(c, c) for c in TEST_COLUMNS), "val AP50 max",
+              "s/epoch", "epochs", "grad0 total", "grad0 stem"]
 
 
 def format_table(rows: list[dict[str, Any]], markdown: bool = False) -> str:
@@ -447,6 +488,11 @@ def main() -> None:
                         help="make a synthetic dataset of N scenes in --work (reused)")
     parser.add_argument("--size", type=int, nargs=2, default=[640, 480], metavar=("W", "H"),
                         help="size of the synthetic scenes (default 640 480)")
+    parser.add_argument("--test-count", type=int, metavar="N",
+                        help="synthetic scenes held out for test (default 12.5%%)")
+    parser.add_argument("--augment", type=int, default=0, metavar="N",
+                        help="grow the synthetic train split to N images with the paper's "
+                             "offline augmentation")
     parser.add_argument("--models", nargs="+", default=["yolo-pc-n", "yolov8n-pose",
                                                         "yolo26n-pose"])
     parser.add_argument("--variant", action="append", default=[],
@@ -466,6 +512,9 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=RESULTS / "learning.json")
     parser.add_argument("--append", action="store_true",
                         help="keep the runs already in --out (same data and settings)")
+    parser.add_argument("--resume", action="store_true",
+                        help="a yolopc run interrupted in --work continues from its last.pt "
+                             "(long schedules); the others start afresh")
     parser.add_argument("--report", action="store_true",
                         help="train nothing: print the table of --out and redraw its curves")
     parser.add_argument("--markdown", action="store_true", help="print the table as Markdown")
@@ -483,7 +532,8 @@ def main() -> None:
         args.epochs = 300
     torch.set_num_threads(args.threads)
     data = (args.data.resolve() if args.data else
-            synthetic_dataset(args.work / "data", args.synth, tuple(args.size), args.seed))
+            synthetic_dataset(args.work / "data", args.synth, tuple(args.size), args.seed,
+                              args.test_count, args.augment))
     if data.is_dir():
         data = data / "dataset.yaml"
     settings = {"data": str(data), "epochs": args.epochs, "imgsz": args.imgsz,
@@ -513,8 +563,9 @@ def main() -> None:
         if any(r["label"] == label for r in rows):
             print(f"== {label} replaces the earlier run of that label in {args.out}", flush=True)
         rows = [r for r in rows if r["label"] != label] + [row]
+        test = metric_columns(row["test"])
         print(f"== {label}: {row['train_seconds']:.0f} s; test " + ", ".join(
-            f"{key} {_cell(row['test'][key], key)}" for key in TEST_COLUMNS), flush=True)
+            f"{key} {_cell(test.get(key), key)}" for key in TEST_COLUMNS), flush=True)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({
             "settings": settings, "split": "test", "conf": CONF, "iou": IOU,

@@ -72,6 +72,10 @@ class TrainConfig:
     kpt_vis_weight: float = 0.3
     kpt_l1_weight: float = 1.0
     kpt_loss_sigmas: tuple[float, ...] = schema.DEFAULT_KPT_LOSS_SIGMAS
+    kpt_sigma_final: float = 0.0
+    """0: the OKS loss keeps ``kpt_loss_sigmas``; above 0, every slot's sigma narrows
+    geometrically epoch by epoch from its ``kpt_loss_sigmas`` value to this one at the last
+    epoch (toward the metric's 0.05: a stronger pull on small errors late in training)."""
     anchor_t: float = 4.0
     anchor_bpr: float = 0.98
     """Re-fit the anchors when their best possible recall is below this (YOLOv5: 0.98); above

@@ -19,7 +19,15 @@ from yolopc.cli import main
 from yolopc.config import TrainConfig
 from yolopc.data.convert import ConvertOptions, convert_labelme
 from yolopc.data.synth import synthesize
-from yolopc.engine.fit import PLOT_EVERY_S, _write_results, epochs_within, fit, plot_due
+from yolopc.engine.fit import (
+    PLOT_EVERY_S,
+    _write_results,
+    epochs_within,
+    fit,
+    loss_sigmas,
+    metric_columns,
+    plot_due,
+)
 from yolopc.models.checkpoint import load_checkpoint, save_checkpoint
 
 QUICK = dict(model="ghost-n", imgsz=64, batch=2, workers=0, epochs=2, warmup_epochs=0,
@@ -248,3 +256,22 @@ def test_a_time_limit_takes_the_epoch_count_that_ends_nearest_it():
     assert epochs_within(5, per_epoch_s=41.0) == 7  # 287 s
     assert epochs_within(5, per_epoch_s=55.0) == 5  # 275 s rather than 330 s
     assert epochs_within(0.01, per_epoch_s=30.0) == 1  # never none
+
+
+def test_loss_sigmas_narrow_geometrically_to_the_final_one_at_the_last_epoch():
+    config = TrainConfig(epochs=5, kpt_loss_sigmas=(0.2,) * 6, kpt_sigma_final=0.05)
+    assert loss_sigmas(config, 0) == pytest.approx((0.2,) * 6)
+    assert loss_sigmas(config, 2) == pytest.approx((0.1,) * 6)  # sqrt(0.2 * 0.05)
+    assert loss_sigmas(config, 4) == pytest.approx((0.05,) * 6)
+    steady = TrainConfig(epochs=5)
+    assert loss_sigmas(steady, 3) == steady.kpt_loss_sigmas
+
+
+def test_results_csv_columns_keep_numbers_and_mappings_of_numbers_one_level_down():
+    metrics = {"box_AP50": 0.5, "nme_per_keypoint": {"bud_top": 0.125, "picking_point": 0.25},
+               "picking_point_px": {"median": 3.0, "count": 4},
+               "per_class": {"Bud1": {"box_AP50": 0.4}}, "grade_confusion": {"matrix": {}}}
+    assert metric_columns(metrics) == {
+        "box_AP50": 0.5, "nme_per_keypoint/bud_top": 0.125,
+        "nme_per_keypoint/picking_point": 0.25, "picking_point_px/median": 3.0,
+        "picking_point_px/count": 4.0}

@@ -196,6 +196,37 @@ def test_backbone_chain_depths_set_each_stage_and_zero_drops_its_elan():
     _assert_field_round_trips(lean, base, "backbone_chain_depths", (1, 1, 1, 1, 1))
 
 
+def test_dense_keypoint_tower_is_full_convs_and_old_configs_keep_the_depthwise_one():
+    """``kpt_tower="dense"``: each level's keypoint branch is ``tower_depth`` full 3x3 convs at
+    ``max(channels // 4, outputs)`` channels and a 1x1 conv, the detection branch unchanged; a
+    config without the key (an older checkpoint) rebuilds the depthwise tower; an unknown kind
+    is refused with the choices."""
+    from dataclasses import replace
+
+    from yolopc.models.common import Conv
+    from yolopc.models.yolo_pose import ModelConfig
+
+    base = preset("yolo-pc-n")
+    dense_config = replace(base, kpt_tower="dense")
+    dense, depthwise = YOLOPose(dense_config).eval(), YOLOPose(base)
+    outputs = 3 * (3 * 6)  # anchors x (x, y, conf) x keypoints
+    for tower, channels in zip(dense.head.kpt, (80, 160, 240)):
+        convs = [m for m in tower if isinstance(m, Conv)]
+        width = max(channels // 4, outputs)
+        assert [(c.conv.in_channels, c.conv.out_channels, c.conv.kernel_size, c.conv.groups)
+                for c in convs] == [(channels, width, (3, 3), 1), (width, width, (3, 3), 1)]
+        assert (tower[-1].in_channels, tower[-1].out_channels) == (width, outputs)
+    assert all(m.conv.groups > 1 for t in depthwise.head.kpt for m in t[::2][:2])
+    assert [c.out_channels for c in dense.head.det] == [c.out_channels for c in depthwise.head.det]
+    _assert_three_levels(dense)
+    assert ModelConfig.from_dict(dense_config.to_dict()) == dense_config
+    old = dense_config.to_dict()
+    del old["kpt_tower"]
+    assert ModelConfig.from_dict(old) == base
+    with pytest.raises(ValueError, match="depthwise"):
+        YOLOPose(replace(base, kpt_tower="wide"))
+
+
 def test_unknown_preset_lists_the_choices():
     with pytest.raises(ValueError, match="yolo-pc-n"):
         preset("yolo-pc-xl")

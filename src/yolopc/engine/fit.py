@@ -138,10 +138,34 @@ def build_criterion(model: YOLOPose, config: TrainConfig) -> PoseCriterion:
         obj_target=config.obj_target)
 
 
+def loss_sigmas(config: TrainConfig, epoch: int) -> tuple[float, ...]:
+    """The OKS loss sigma of every slot at ``epoch``: ``kpt_loss_sigmas``, or with
+    ``kpt_sigma_final`` their geometric path to it, reached at the last epoch."""
+    if config.kpt_sigma_final <= 0:
+        return tuple(config.kpt_loss_sigmas)
+    share = epoch / max(config.epochs - 1, 1)
+    return tuple(s * (config.kpt_sigma_final / s) ** min(share, 1.0)
+                 for s in config.kpt_loss_sigmas)
+
+
 def _column(name: str) -> str:
     """results.csv column of a training statistic: losses under ``train/``, gradient norms
     (``grad/``) and assignment statistics (``pos/``) as they are."""
     return name if name.startswith(("grad/", "pos/")) else f"train/{name}"
+
+
+def metric_columns(metrics: dict[str, Any]) -> dict[str, float]:
+    """results.csv columns of the val metrics: every number, and every mapping of numbers
+    one level down as ``key/name`` (``nme_per_keypoint/bud_top``, ``picking_point_px/median``);
+    per-class and breakdown tables stay in ``metrics.json``."""
+    columns = {}
+    for key, value in metrics.items():
+        if isinstance(value, (int, float)):
+            columns[key] = round(float(value), 5)
+        elif isinstance(value, dict) and value and all(
+                isinstance(v, (int, float)) for v in value.values()):
+            columns.update({f"{key}/{name}": round(float(v), 5) for name, v in value.items()})
+    return columns
 
 
 def _write_results(path: Path, row: dict[str, Any]) -> None:
@@ -288,6 +312,7 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
         dist.set_epoch(loader, config.seed + epoch)
         if config.close_mosaic and epoch >= config.epochs - config.close_mosaic:
             train_set.augment.mosaic = 0.0
+        criterion.sigmas = torch.tensor(loss_sigmas(config, epoch), dtype=torch.float32)
         losses = train_one_epoch(
             train_model, criterion, loader, optimizer, device, epoch, ema=ema,
             schedule=lambda i, e=epoch: schedule(e, i), scaler=scaler, bf16=config.bf16,
@@ -333,8 +358,7 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
             if improved and metrics:  # best.pt is for inference: no optimiser or raw weights
                 save_checkpoint(weights_dir / "best.pt", inference_state(state))
             row = {"epoch": epoch, **{_column(k): round(v, 5) for k, v in losses.items()},
-                   **{k: round(float(v), 5) for k, v in metrics.items()
-                      if isinstance(v, (int, float))},
+                   **metric_columns(metrics),
                    "lr": optimizer.param_groups[0]["lr"], "fitness": round(fitness(metrics), 5),
                    "seconds": round(time.time() - started, 1)}
             _write_results(run_dir / "results.csv", row)

@@ -18,9 +18,26 @@ from torch import nn
 from yolopc.models.common import Conv, DWConv, ImplicitAdd, ImplicitMul
 
 
-def keypoint_tower(channels: int, out_channels: int, depth: int = 6) -> nn.Sequential:
-    """``depth`` depthwise 3x3 convs, pointwise 1x1 convs between them, and a final 1x1 conv."""
+TOWER_KINDS = ("depthwise", "dense")
+
+
+def keypoint_tower(channels: int, out_channels: int, depth: int = 6,
+                   kind: str = "depthwise") -> nn.Sequential:
+    """The keypoint branch of one level: ``(B, channels, H, W) -> (B, out_channels, H, W)``.
+
+    ``depthwise`` (YOLOv7-pose): ``depth`` depthwise 3x3 convs, pointwise 1x1 convs between
+    them, and a final 1x1 conv. ``dense`` (as YOLOv8-pose's keypoint branch): ``depth`` full
+    3x3 convs at ``max(channels // 4, out_channels)`` channels, then a final 1x1 conv.
+    """
+    if kind not in TOWER_KINDS:
+        raise ValueError(f"keypoint tower {kind!r}: choose one of {TOWER_KINDS}")
     layers: list[nn.Module] = []
+    if kind == "dense":
+        width = max(channels // 4, out_channels)
+        for i in range(depth):
+            layers.append(Conv(channels if i == 0 else width, width, 3))
+        layers.append(nn.Conv2d(width if depth else channels, out_channels, 1))
+        return nn.Sequential(*layers)
     for i in range(depth):
         layers.append(DWConv(channels, channels, 3))
         if i < depth - 1:
@@ -37,12 +54,14 @@ class KeypointHead(nn.Module):
         num_anchors: anchors per level (3).
         num_classes, num_keypoints: 2 and 6 for tea shoots.
         strides: stride of each level in pixels, used only to initialise the biases.
-        tower_depth: depthwise convs in each keypoint tower (6 in YOLOv7-pose).
+        tower_depth: 3x3 convs in each keypoint tower (6 in YOLOv7-pose).
+        tower: the kind of keypoint tower, ``depthwise`` (YOLOv7-pose) or ``dense``
+            (:func:`keypoint_tower`).
     """
 
     def __init__(self, channels: tuple[int, ...], num_anchors: int = 3, num_classes: int = 2,
                  num_keypoints: int = 6, strides: tuple[float, ...] = (8, 16, 32, 64),
-                 tower_depth: int = 6) -> None:
+                 tower_depth: int = 6, tower: str = "depthwise") -> None:
         super().__init__()
         self.num_anchors = num_anchors
         self.num_classes = num_classes
@@ -54,8 +73,8 @@ class KeypointHead(nn.Module):
         self.implicit_add = nn.ModuleList(ImplicitAdd(c) for c in channels)
         self.implicit_mul = nn.ModuleList(ImplicitMul(self.det_outputs * num_anchors)
                                           for _ in channels)
-        self.kpt = nn.ModuleList(keypoint_tower(c, self.kpt_outputs * num_anchors, tower_depth)
-                                 for c in channels)
+        self.kpt = nn.ModuleList(keypoint_tower(c, self.kpt_outputs * num_anchors, tower_depth,
+                                                tower) for c in channels)
         self._init_biases(strides)
 
     @property

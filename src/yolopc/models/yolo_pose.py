@@ -99,6 +99,9 @@ class ModelConfig:
     ela_groups: int = 4
     dsconv_chain: tuple[tuple[int, int], ...] = ((1, 4), (2, 4), (3, 2))
     tower_depth: int = 6
+    kpt_tower: str = "depthwise"
+    """The keypoint branch: ``depthwise`` (YOLOv7-pose's tower) or ``dense`` (full 3x3 convs,
+    as YOLOv8-pose; :func:`~yolopc.models.head.keypoint_tower`)."""
     num_levels: int = 4
     stem: str = "reorg"
     channel_multiple: int = 8
@@ -308,7 +311,8 @@ class YOLOPose(nn.Module):
         self.backbone = Backbone(backbone_widths, conv, chain_convs, config.stem)
         self.neck = Neck(backbone_widths[2:], neck_widths, chain_depth, conv, attention)
         self.head = KeypointHead(tuple(2 * c for c in neck_widths), 3, config.num_classes,
-                                 config.num_keypoints, strides, config.tower_depth)
+                                 config.num_keypoints, strides, config.tower_depth,
+                                 config.kpt_tower)
         self.register_buffer("strides", torch.tensor(strides, dtype=torch.float32))
         self.register_buffer("anchors", torch.tensor(config.anchors[:levels], dtype=torch.float32)
                              .view(levels, -1, 2))

@@ -133,3 +133,20 @@ def test_val_gives_each_shoot_one_grade_unless_asked_for_per_class_nms(
     assert found[False]["double_graded"] == 0
     assert found[False]["false_positives"] == {"Bud1": 0, "Bud2": 0}
     assert found[True]["double_graded"] == shoots
+
+
+def test_val_with_test_time_flip_runs_the_network_on_both_views(
+        synthetic_dataset, tmp_path, monkeypatch, capsys):
+    from yolopc.api import YOLOPC
+    from yolopc.inference import tta
+
+    calls = []
+    forward = tta.FlipAugmented.__call__
+    monkeypatch.setattr(tta.FlipAugmented, "__call__",
+                        lambda self, images: calls.append(len(images)) or forward(self, images))
+    weights = YOLOPC.from_preset("ghost-n").save(tmp_path / "tiny.pt")
+    assert main(["val", "--weights", str(weights), "--data", str(synthetic_dataset), "--split",
+                 "train", "--imgsz", "64", "--tta", "--fuse-keypoints", "0.6", "--json",
+                 "--project", str(tmp_path / "val")]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    assert sum(calls) == metrics["images"] > 0 and "picking_point_px" in metrics

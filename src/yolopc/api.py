@@ -113,7 +113,7 @@ class YOLOPC:
                 imgsz: int | None = None, device: str = "cpu", batch: int = 8,
                 max_det: int = 300, depth: Any = None, camera: Any = None,
                 stream: bool = False, dtype: str = "fp32", agnostic: bool = True,
-                fuse_keypoints: float = 0.0) -> Any:
+                fuse_keypoints: float = 0.0, tta: bool = False) -> Any:
         """Shoots, grades, keypoints and poses in images: a list of
         :class:`~yolopc.inference.results.Results`, one per image or video frame (an iterator
         with ``stream=True``).
@@ -127,7 +127,8 @@ class YOLOPC:
         ``fp16`` (GPU) or ``auto`` (the faster of fp32 and the device's half type, timed once;
         see :class:`~yolopc.inference.predictor.TorchBackend`). agnostic, fuse_keypoints: the
         NMS across grades (default) and the keypoint vote, as in
-        :class:`~yolopc.inference.predictor.Predictor`.
+        :class:`~yolopc.inference.predictor.Predictor`; tta: also predict on each image
+        mirrored left to right (:class:`~yolopc.inference.tta.FlipAugmented`).
         """
         import numpy as np
 
@@ -142,7 +143,10 @@ class YOLOPC:
         if self._backend_key != key:  # the fused copy is made once, not on every call
             self._backend = TorchBackend(self.model, imgsz, device, dtype=dtype)
             self._backend_key = key
-        predictor = Predictor(self._backend, conf, iou, kpt_conf, max_det, batch,
+        from yolopc.inference.tta import FlipAugmented
+
+        backend = FlipAugmented(self._backend) if tta else self._backend
+        predictor = Predictor(backend, conf, iou, kpt_conf, max_det, batch,
                               agnostic=agnostic, fuse_keypoints=fuse_keypoints)
         if isinstance(depth, np.ndarray):
             if not isinstance(source, np.ndarray):

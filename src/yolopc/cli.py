@@ -297,7 +297,7 @@ def run_val(args: argparse.Namespace) -> int:
             import torch
 
             torch.set_num_threads(args.threads)
-        if args.weights.suffix.lower() == ".onnx" or args.dtype:
+        if args.weights.suffix.lower() == ".onnx" or args.dtype or args.tta:
             from yolopc.engine.evaluate import evaluate_deployed
 
             metrics = evaluate_deployed(args.weights, args.data, args.split, args.imgsz,
@@ -306,7 +306,7 @@ def run_val(args: argparse.Namespace) -> int:
                                         dtype=args.dtype or "fp32", progress=not args.json,
                                         depth=args.depth, camera=args.camera,
                                         agnostic=args.agnostic,
-                                        fuse_keypoints=args.fuse_keypoints)
+                                        fuse_keypoints=args.fuse_keypoints, tta=args.tta)
         else:
             from yolopc.api import YOLOPC
 

@@ -42,13 +42,16 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
 
 
 def add_nms_options(p: argparse.ArgumentParser) -> None:
-    """``--per-class-nms`` and ``--fuse-keypoints``, shared by predict and val."""
+    """``--per-class-nms``, ``--fuse-keypoints`` and ``--tta``, shared by predict and val."""
     p.add_argument("--per-class-nms", dest="agnostic", action="store_false",
                    help="NMS within each grade, as YOLOv7 (default: across grades, so a shoot "
                         "gets one grade)")
     p.add_argument("--fuse-keypoints", type=float, default=0.0, metavar="IOU",
                    help="each shoot's keypoints become the score-weighted mean of the "
                         "candidates overlapping it by more than IOU (default 0: its own)")
+    p.add_argument("--tta", action="store_true",
+                   help="also predict on each image mirrored left to right (twice the network "
+                        "time; with --fuse-keypoints both views vote on the keypoints)")
 
 
 def _add_dtype(p: argparse.ArgumentParser) -> None:
@@ -80,6 +83,10 @@ def run_predict(args: argparse.Namespace) -> int:
         timings = ", ".join(f"{k} {v:.1f} ms" for k, v in backend.dtype_timings.items())
         print(f"dtype auto: {backend.dtype} ({timings} per {backend.imgsz} px image)")
     set_input_size(backend, args.imgsz, args.weights)
+    if args.tta:
+        from yolopc.inference.tta import FlipAugmented
+
+        backend = FlipAugmented(backend)
     predictor = Predictor(backend, args.conf, args.iou, args.kpt_conf, args.max_det, args.batch,
                           keep_images=args.save_img, agnostic=args.agnostic,
                           fuse_keypoints=args.fuse_keypoints)

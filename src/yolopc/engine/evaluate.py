@@ -211,20 +211,24 @@ def evaluate_deployed(weights: str | Path, data: str | Path, split: str = "val",
                       max_det: int = 300, threads: int | None = None, dtype: str = "fp32",
                       progress: bool = True, depth: str | Path | None = None,
                       camera: str | Path | None = None, agnostic: bool = True,
-                      fuse_keypoints: float = 0.0) -> dict[str, Any]:
+                      fuse_keypoints: float = 0.0, tta: bool = False) -> dict[str, Any]:
     """The metrics of a model as deployment runs it: an exported ``.onnx`` (float or int8)
     through ONNX Runtime, or a checkpoint through the fused torch backend in ``dtype``.
 
     imgsz: the input size; a static ONNX model runs only at its own (None: the model's).
     depth, camera: the folder of depth maps and the camera file (default: the dataset's
     ``depth/{split}/`` and ``camera.json``, see :func:`split_depth_maps`). agnostic,
-    fuse_keypoints: the post-processing (:func:`predict_batches`).
+    fuse_keypoints: the post-processing (:func:`predict_batches`); tta: also predict on the
+    mirrored images (:class:`~yolopc.inference.tta.FlipAugmented`).
     """
     from yolopc.data.dataset import TeaShootDataset, build_dataloader
     from yolopc.inference.predictor import load_backend, set_input_size
+    from yolopc.inference.tta import FlipAugmented
 
     backend = load_backend(weights, "auto", device, threads, dtype)
     set_input_size(backend, imgsz, weights)
+    if tta:
+        backend = FlipAugmented(backend)
     dataset = TeaShootDataset(data, split, backend.imgsz)
     loader = build_dataloader(dataset, batch, workers=workers)
     return evaluate_backend(backend, loader, conf, iou, max_det,

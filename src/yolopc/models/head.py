@@ -17,7 +17,6 @@ from torch import nn
 
 from yolopc.models.common import Conv, DWConv, ImplicitAdd, ImplicitMul
 
-
 TOWER_KINDS = ("depthwise", "dense")
 
 

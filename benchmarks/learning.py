@@ -390,7 +390,7 @@ def _folder_name(label: str) -> str:
 def _cell(value: float | None, key: str) -> str:
     if value is None or value == -1:
         return "-"
-    return f"{value:.1f}" if key == "APK" else f"{value:.3f}"
+    return f"{value:.1f}" if key in ("APK", "picking_point_px/median") else f"{value:.3f}"
 
 
 HEADINGS = {"kpt_spread_ratio": "spread", "picking_point_px/median": "pick px"}

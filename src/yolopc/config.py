@@ -93,7 +93,9 @@ class TrainConfig:
     mosaic: float = 1.0
     degrees: float = 0.0
     translate: float = 0.1
-    scale: float = 0.5
+    scale: float = 0.25
+    """The affine augmentation scales each image by a random factor in [1 - scale,
+    1 + scale] (YOLOv7: 0.5, ``recipe=yolov7``)."""
     shear: float = 0.0
     fliplr: float = 0.5
     flipud: float = 0.0
@@ -167,6 +169,7 @@ YOLOV7_RECIPE: dict[str, Any] = {
     "optimizer": "SGD", "lr0": 0.01, "lrf": 0.01, "momentum": 0.937, "schedule": "cosine",
     "warmup_bias_lr": 0.1, "nbs": 64, "close_mosaic": 0, "obj_target": "box",
     "kpt_l1_weight": 0.0, "ema_tau": 2000.0, "anchor_bpr": 0.98, "box_weight": 0.05,
+    "scale": 0.5,
 }
 """YOLOv7-pose's recipe (its ``hyp.pose.yaml`` and ``train.py``) for what the yolopc defaults
 change; the other loss gains, augmentation and schedule length are the same in both."""

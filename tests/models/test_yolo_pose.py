@@ -214,7 +214,8 @@ def test_dense_keypoint_tower_is_full_convs_and_old_configs_keep_the_depthwise_o
         convs = [m for m in tower if isinstance(m, Conv)]
         width = max(channels // 4, outputs)
         assert [(c.conv.in_channels, c.conv.out_channels, c.conv.kernel_size, c.conv.groups)
-                for c in convs] == [(channels, width, (3, 3), 1), (width, width, (3, 3), 1)]
+                for c in convs] == [(channels, width, (3, 3), 1)] + [(width, width, (3, 3), 1)] * (
+                    base.tower_depth - 1)
         assert (tower[-1].in_channels, tower[-1].out_channels) == (width, outputs)
     assert all(m.conv.groups > 1 for t in depthwise.head.kpt for m in t[::2][:2])
     assert [c.out_channels for c in dense.head.det] == [c.out_channels for c in depthwise.head.det]

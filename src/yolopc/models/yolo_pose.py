@@ -31,7 +31,7 @@ size and ``-m``, ``-s``, ``-n``. The full, ``-m`` and ``-s`` sizes keep the pape
 The nano is ours to design (``NANO_TOPOLOGY``, measured with ``benchmarks/learning.py``, see
 ``docs/learning.md``): at the image sizes a CPU trains on (320-640 px) tea shoots are 10-60 px,
 so the stride-64 level never gets a target (at 320 px the stride-32 one hardly does either); it
-has three levels (strides 8 to 32), keypoint towers of two depthwise convs instead of six, one
+has three levels (strides 8 to 32), keypoint towers of four depthwise convs instead of six, one
 DSConv (the first conv of the stride-16 chain, where a snake costs least: at stride 8 two snakes
 took a third of a training step) and a stem of one strided 3x3 conv instead of ReOrg + conv
 (``stem="conv"``, a quarter of the stem's FLOPs). These two made the network 1.2x faster in
@@ -157,7 +157,7 @@ _PAPER_PRESETS: dict[str, ModelConfig] = {
     "yolo-pc": _variant("yolo-pc", True, True, True, "eiou"),
 }
 
-NANO_TOPOLOGY: dict[str, Any] = {"num_levels": 3, "tower_depth": 2, "dsconv_chain": ((2, 2),),
+NANO_TOPOLOGY: dict[str, Any] = {"num_levels": 3, "tower_depth": 4, "dsconv_chain": ((2, 2),),
                                  "stem": "conv", "ghost_kernel": 3}
 """What the nano scale changes besides width and depth (see the module docstring)."""
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from yolopc.inference.nms import FUSE_KEYPOINTS
 from yolopc.models.checkpoint import (
     checkpoint_dict,
     load_checkpoint,
@@ -81,7 +82,7 @@ class YOLOPC:
             batch: int = 16, device: str = "cpu", workers: int = 0, conf: float = 0.001,
             iou: float = 0.65, max_det: int = 300, progress: bool = True,
             depth: str | Path | None = None, camera: str | Path | None = None,
-            agnostic: bool = True, fuse_keypoints: float = 0.0) -> dict[str, Any]:
+            agnostic: bool = True, fuse_keypoints: float = FUSE_KEYPOINTS) -> dict[str, Any]:
         """Box and pose metrics on a split of a dataset (DESIGN.md section 4).
 
         agnostic: NMS across grades, one grade per shoot (False: within each grade);
@@ -113,7 +114,7 @@ class YOLOPC:
                 imgsz: int | None = None, device: str = "cpu", batch: int = 8,
                 max_det: int = 300, depth: Any = None, camera: Any = None,
                 stream: bool = False, dtype: str = "fp32", agnostic: bool = True,
-                fuse_keypoints: float = 0.0, tta: bool = False) -> Any:
+                fuse_keypoints: float = FUSE_KEYPOINTS, tta: bool = False) -> Any:
         """Shoots, grades, keypoints and poses in images: a list of
         :class:`~yolopc.inference.results.Results`, one per image or video frame (an iterator
         with ``stream=True``).

@@ -43,12 +43,15 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
 
 def add_nms_options(p: argparse.ArgumentParser) -> None:
     """``--per-class-nms``, ``--fuse-keypoints`` and ``--tta``, shared by predict and val."""
+    from yolopc.inference.nms import FUSE_KEYPOINTS
+
     p.add_argument("--per-class-nms", dest="agnostic", action="store_false",
                    help="NMS within each grade, as YOLOv7 (default: across grades, so a shoot "
                         "gets one grade)")
-    p.add_argument("--fuse-keypoints", type=float, default=0.0, metavar="IOU",
+    p.add_argument("--fuse-keypoints", type=float, default=FUSE_KEYPOINTS, metavar="IOU",
                    help="each shoot's keypoints become the score-weighted mean of the "
-                        "candidates overlapping it by more than IOU (default 0: its own)")
+                        f"candidates overlapping it by more than IOU (default {FUSE_KEYPOINTS}; "
+                        "0: its own)")
     p.add_argument("--tta", action="store_true",
                    help="also predict on each image mirrored left to right (twice the network "
                         "time; with --fuse-keypoints both views vote on the keypoints)")

@@ -106,3 +106,9 @@ def test_fused_keypoints_are_the_score_weighted_mean_of_the_overlapping_candidat
         np.testing.assert_allclose(reference.keypoints.numpy(), shoots.keypoints, atol=1e-5)
     alone = postprocess_image(rows, 0.1, 0.45, fuse_keypoints=0.95)  # IoU 0.9: no vote
     np.testing.assert_allclose(alone.keypoints[0], [[3, 30, 0.9]] * k, atol=1e-6)
+    own = postprocess_image(rows, 0.1, 0.45, fuse_keypoints=0)
+    np.testing.assert_allclose(own.keypoints, alone.keypoints)
+    by_default = postprocess_image(rows, 0.1, 0.45)  # fusion at 0.65
+    np.testing.assert_allclose(by_default.keypoints[0], [[4, 32, 0.8]] * k, atol=1e-5)
+    torch_default = postprocess(as_decoded(rows), 0.1, 0.45)[0]
+    np.testing.assert_allclose(torch_default.keypoints.numpy(), by_default.keypoints, atol=1e-5)

@@ -24,6 +24,7 @@ from yolopc.data.convert import CAMERA_FILE
 from yolopc.data.formats import DatasetInfo, Shoots
 from yolopc.data.transforms import letterbox_to_original
 from yolopc.engine.train import autocast_for
+from yolopc.inference.nms import FUSE_KEYPOINTS
 from yolopc.inference.postprocess import Detections, postprocess, scale_to_original
 from yolopc.inference.predictor import find_depth, read_camera, read_depth
 from yolopc.metrics.breakdown import Evaluator
@@ -120,7 +121,7 @@ def split_decoded(predictions: torch.Tensor, num_classes: int) -> dict[str, torc
 
 def _detect(loader: torch.utils.data.DataLoader, forward: Callable[[torch.Tensor], dict],
             conf: float, iou: float, max_det: int, progress: bool, agnostic: bool = True,
-            fuse_keypoints: float = 0.0):
+            fuse_keypoints: float = FUSE_KEYPOINTS):
     """``(batch, detections in original pixels)`` per batch; ``forward`` maps the loader's
     images (B, 3, S, S) to decoded predictions (see :func:`split_decoded`); ``agnostic`` and
     ``fuse_keypoints`` as :func:`~yolopc.inference.postprocess.postprocess` takes them."""
@@ -137,7 +138,7 @@ def _detect(loader: torch.utils.data.DataLoader, forward: Callable[[torch.Tensor
 def predict_batches(model: nn.Module, loader: torch.utils.data.DataLoader,
                     device: torch.device, conf: float = 0.001, iou: float = 0.65,
                     max_det: int = 300, bf16: bool = False, progress: bool = True,
-                    agnostic: bool = True, fuse_keypoints: float = 0.0):
+                    agnostic: bool = True, fuse_keypoints: float = FUSE_KEYPOINTS):
     """Yield ``(batch, detections in original pixels per image)`` for every batch; NMS across
     grades unless ``agnostic`` is False, keypoints fused above ``fuse_keypoints`` IoU when it
     is above 0 (see :func:`~yolopc.inference.postprocess.postprocess`)."""
@@ -172,7 +173,7 @@ def evaluate(model: nn.Module, loader: torch.utils.data.DataLoader, device: torc
              conf: float = 0.001, iou: float = 0.65, max_det: int = 300,
              sigmas: Sequence[float] = schema.DEFAULT_EVAL_OKS_SIGMAS, bf16: bool = False,
              progress: bool = True, depth: DepthMaps | None = None, agnostic: bool = True,
-             fuse_keypoints: float = 0.0) -> dict[str, Any]:
+             fuse_keypoints: float = FUSE_KEYPOINTS) -> dict[str, Any]:
     """Box and pose metrics of ``model`` on the loader's split (a validation loader: no
     augmentation, so that every sample carries its ``ratio_pad``); with ``depth``, also the
     picking point's 3D error of the images that have a depth map. ``agnostic`` and
@@ -187,7 +188,8 @@ def evaluate_backend(backend: Callable[[np.ndarray], np.ndarray],
                      iou: float = 0.65, max_det: int = 300,
                      sigmas: Sequence[float] = schema.DEFAULT_EVAL_OKS_SIGMAS,
                      progress: bool = True, depth: DepthMaps | None = None,
-                     agnostic: bool = True, fuse_keypoints: float = 0.0) -> dict[str, Any]:
+                     agnostic: bool = True,
+                     fuse_keypoints: float = FUSE_KEYPOINTS) -> dict[str, Any]:
     """The metrics of :func:`evaluate` for a deployment backend: an exported ONNX model
     (:class:`~yolopc.inference.onnx_runtime.OnnxPoseModel`, float or int8) or a
     :class:`~yolopc.inference.predictor.TorchBackend` in any dtype.
@@ -211,7 +213,7 @@ def evaluate_deployed(weights: str | Path, data: str | Path, split: str = "val",
                       max_det: int = 300, threads: int | None = None, dtype: str = "fp32",
                       progress: bool = True, depth: str | Path | None = None,
                       camera: str | Path | None = None, agnostic: bool = True,
-                      fuse_keypoints: float = 0.0, tta: bool = False) -> dict[str, Any]:
+                      fuse_keypoints: float = FUSE_KEYPOINTS, tta: bool = False) -> dict[str, Any]:
     """The metrics of a model as deployment runs it: an exported ``.onnx`` (float or int8)
     through ONNX Runtime, or a checkpoint through the fused torch backend in ``dtype``.
 

@@ -15,6 +15,11 @@ import numpy as np
 
 from yolopc import schema
 
+FUSE_KEYPOINTS = 0.65
+"""Default IoU above which the candidates around a kept shoot vote on its keypoints (0: each
+shoot keeps its own). On six checkpoints of the nano it lowered NME by 0.003-0.008
+(docs/keypoints.md)."""
+
 
 @dataclass
 class RawShoots:
@@ -85,7 +90,7 @@ def fused_keypoints(kept_boxes: np.ndarray, boxes: np.ndarray, scores: np.ndarra
 def postprocess_image(predictions: np.ndarray, conf_threshold: float = 0.25,
                       iou_threshold: float = 0.45, max_det: int = 300,
                       max_candidates: int = 30000, agnostic: bool = True,
-                      fuse_keypoints: float = 0.0) -> RawShoots:
+                      fuse_keypoints: float = FUSE_KEYPOINTS) -> RawShoots:
     """(N, 5 + C + 3K) decoded predictions of one image (boxes xyxy px, objectness, class
     scores, keypoints (x, y, conf) x K) -> its shoots after filtering and NMS.
 

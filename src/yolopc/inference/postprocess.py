@@ -7,10 +7,10 @@ or ``leaf2_base`` (those slots come back as zeros, confidence 0).
 
 NMS runs across grades by default: a shoot has one grade, so a Bud1 box and a Bud2 box on the
 same shoot suppress each other and the higher score keeps its grade (``agnostic=False`` keeps
-YOLOv7's NMS within each class). With ``fuse_keypoints`` set, each kept detection's keypoints
-become the score-weighted mean of the keypoints of every candidate whose box overlaps its own
-by more than that IoU (the candidates NMS removed on its behalf among them), a vote of the
-neighbouring cells and anchors on each keypoint.
+YOLOv7's NMS within each class). With ``fuse_keypoints`` above 0 (the default), each kept
+detection's keypoints become the score-weighted mean of the keypoints of every candidate whose
+box overlaps its own by more than that IoU (the candidates NMS removed on its behalf among
+them), a vote of the neighbouring cells and anchors on each keypoint.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import torch
 from torchvision.ops import batched_nms, box_iou
 
 from yolopc import schema
+from yolopc.inference.nms import FUSE_KEYPOINTS
 
 
 @dataclass
@@ -74,7 +75,7 @@ def fused_keypoints(kept_boxes: torch.Tensor, boxes: torch.Tensor, scores: torch
 def postprocess(decoded: dict[str, torch.Tensor], conf_threshold: float = 0.001,
                 iou_threshold: float = 0.65, max_det: int = 300,
                 max_candidates: int = 30000, agnostic: bool = True,
-                fuse_keypoints: float = 0.0) -> list[Detections]:
+                fuse_keypoints: float = FUSE_KEYPOINTS) -> list[Detections]:
     """Per image detections from ``PoseCodec.decode`` output (batched, see its docstring).
 
     Args:
@@ -85,8 +86,8 @@ def postprocess(decoded: dict[str, torch.Tensor], conf_threshold: float = 0.001,
         max_det: most detections per image.
         max_candidates: most predictions entering NMS, by score.
         agnostic: NMS across classes (one grade per shoot); False: within each class.
-        fuse_keypoints: 0 keeps each detection's own keypoints; above 0, the IoU above which
-            candidates vote on a kept detection's keypoints (:func:`fused_keypoints`).
+        fuse_keypoints: the IoU above which candidates vote on a kept detection's keypoints
+            (:func:`fused_keypoints`); 0 keeps each detection's own.
     """
     results = []
     class_conf, classes = decoded["class_scores"].max(-1)

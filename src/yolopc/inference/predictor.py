@@ -25,7 +25,7 @@ import numpy as np
 from yolopc.data.formats import Shoots
 from yolopc.data.imageio import ImageReadError
 from yolopc.data.transforms import pad_to_square, resize_long_side
-from yolopc.inference.nms import postprocess_image, scale_shoots
+from yolopc.inference.nms import FUSE_KEYPOINTS, postprocess_image, scale_shoots
 from yolopc.inference.results import Results
 from yolopc.inference.sources import Frame, Source, iter_frames
 
@@ -261,7 +261,7 @@ class Predictor:
     def __init__(self, backend: Backend, conf: float = 0.25, iou: float = 0.45,
                  kpt_conf: float = 0.5, max_det: int = 300, batch: int = 8,
                  keep_images: bool = True, agnostic: bool = True,
-                 fuse_keypoints: float = 0.0) -> None:
+                 fuse_keypoints: float = FUSE_KEYPOINTS) -> None:
         self.backend = backend
         self.agnostic, self.fuse_keypoints = agnostic, fuse_keypoints
         self.imgsz = int(backend.imgsz)

@@ -77,7 +77,7 @@ def test_nano_keeps_every_paper_module_in_its_own_topology():
     assert snakes and all(name.startswith("backbone.stages.2.") for name in snakes)
     head = next(m for m in model.modules() if isinstance(m, KeypointHead))
     depthwise = [m for m in head.kpt[0] if type(m).__name__ == "DWConv"]
-    assert len(depthwise) == 2
+    assert len(depthwise) == 4
 
 
 @pytest.mark.parametrize("name", list(TABLE_3))

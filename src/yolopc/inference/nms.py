@@ -17,8 +17,7 @@ from yolopc import schema
 
 FUSE_KEYPOINTS = 0.65
 """Default IoU above which the candidates around a kept shoot vote on its keypoints (0: each
-shoot keeps its own). On six checkpoints of the nano it lowered NME by 0.003-0.008
-(docs/keypoints.md)."""
+shoot keeps its own; the measurement behind the value is in docs/keypoints.md)."""
 
 
 @dataclass

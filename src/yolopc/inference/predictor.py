@@ -249,8 +249,8 @@ class Predictor:
     conf: lowest shoot confidence; iou: NMS IoU; kpt_conf: keypoints below it count as
     missing for the pose; max_det: most shoots per image; batch: frames per forward pass;
     agnostic: NMS across grades, one grade per shoot (False: within each class);
-    fuse_keypoints: above 0, candidates overlapping a shoot by more than this IoU vote on its
-    keypoints (:func:`yolopc.inference.nms.fused_keypoints`);
+    fuse_keypoints: candidates overlapping a shoot by more than this IoU vote on its keypoints
+    (:func:`yolopc.inference.nms.fused_keypoints`; default ``FUSE_KEYPOINTS``, 0: its own);
     keep_images: keep each image in its ``Results`` (for plotting). Without them, a JPEG file
     at least twice the input size is decoded at 1/2, 1/4 or 1/8 scale (libjpeg's DCT scaling:
     a 1280 x 960 photo for a 320 px model in 4.3 ms instead of 6 ms plus a 1.6 ms resize; on

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from yolopc.cli import main
 
 
@@ -31,8 +33,9 @@ def test_bad_input_gives_a_message_not_a_traceback(tmp_path, capsys):
     assert "no such folder" in err and "Traceback" not in err
     assert main(["analyze", "dataset", str(tmp_path)]) == 2
     assert "dataset.yaml" in capsys.readouterr().err
-    assert main(["synth", str(tmp_path / "s"), "--images", "0"]) == 2
-    assert "error" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:  # argparse refuses it, naming the option
+        main(["synth", str(tmp_path / "s"), "--images", "0"])
+    assert stop.value.code == 2 and "--images: 0 must be at least 1" in capsys.readouterr().err
 
 
 def test_augment_below_the_originals_is_refused(tmp_path, capsys):

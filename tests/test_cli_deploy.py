@@ -109,8 +109,9 @@ def test_predict_errors_are_messages(setup, tmp_path, capsys):
     assert main(["predict", str(root / "scenes"), "--weights", str(lone), "--backend",
                  "onnx"]) == 2
     assert "yolopc export --weights" in capsys.readouterr().err
-    assert main(["export", "--weights", str(weights), "--imgsz", "100"]) == 2
-    assert "multiple of 64" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:
+        main(["export", "--weights", str(weights), "--imgsz", "100"])
+    assert stop.value.code == 2 and "multiple of 64" in capsys.readouterr().err
 
 
 def test_int8_export_and_val_of_any_exported_model(setup, tmp_path, capsys):

@@ -5,11 +5,21 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 from pathlib import Path
 
 from yolopc import __version__, schema
-from yolopc.cli_deploy import add_export, add_nms_options, add_predict, add_serve
+from yolopc.cli_deploy import (
+    add_export,
+    add_nms_options,
+    add_predict,
+    add_serve,
+    fraction,
+    input_size,
+    positive,
+    whole,
+)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -36,7 +46,7 @@ def _sigmas(text: str) -> tuple[float, ...]:
 def add_synth(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("synth", help="generate synthetic labelled tea scenes (Labelme format)")
     p.add_argument("out", type=Path, help="output folder")
-    p.add_argument("--images", type=int, default=16, help="number of images (default 16)")
+    p.add_argument("--images", type=positive, default=16, help="number of images (default 16)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--size", type=_size, default=(640, 480), help="WxH (default 640x480)")
     p.add_argument("--difficulty", choices=("easy", "normal", "hard"), default="normal")
@@ -114,7 +124,7 @@ def add_augment(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("augment", help="grow the train split offline (the paper's six methods)")
     p.add_argument("data", type=Path, help="dataset folder or its dataset.yaml")
-    p.add_argument("--target", type=int, required=True,
+    p.add_argument("--target", type=positive, required=True,
                    help="number of training images afterwards, originals included")
     p.add_argument("--methods", nargs="+", choices=METHODS, default=None,
                    help="methods in equal shares (default: all six)")
@@ -146,7 +156,7 @@ def add_analyze(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--out", type=Path, default=None, help="folder for the pictures "
                                                           "(default DATASET/analysis)")
     d.add_argument("--split", default=None, help="split to draw (default: train)")
-    d.add_argument("--samples", type=int, default=16, help="images in the grid (default 16)")
+    d.add_argument("--samples", type=positive, default=16, help="images in the grid (default 16)")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--json", action="store_true", help="print the summary as JSON")
     d.set_defaults(func=run_analyze_dataset)
@@ -156,8 +166,8 @@ def add_analyze(sub: argparse._SubParsersAction) -> None:
                    help="dataset folder or its dataset.yaml, then training settings, e.g. "
                         "assigner=simota mosaic=0")
     a.add_argument("--model", default="yolo-pc-n", help="preset (default yolo-pc-n)")
-    a.add_argument("--imgsz", type=int, default=640)
-    a.add_argument("--images", type=int, default=4, help="images in the batch (default 4)")
+    a.add_argument("--imgsz", type=input_size, default=640)
+    a.add_argument("--images", type=positive, default=4, help="images in the batch (default 4)")
     a.add_argument("--out", type=Path, default=None,
                    help="picture to write (default DATASET/analysis/assignment.jpg)")
     a.add_argument("--seed", type=int, default=0)
@@ -251,16 +261,16 @@ def add_val(sub: argparse._SubParsersAction) -> None:
                    help="checkpoint (.pt) or exported model (.onnx, float or int8) to evaluate")
     p.add_argument("--data", help="dataset.yaml (or its folder)")
     p.add_argument("--split", default="val", choices=("train", "val", "test"))
-    p.add_argument("--imgsz", type=int, help="input size (default: the checkpoint's)")
-    p.add_argument("--batch", type=int, default=16)
+    p.add_argument("--imgsz", type=input_size, help="input size (default: the checkpoint's)")
+    p.add_argument("--batch", type=positive, default=16)
     p.add_argument("--device", default="cpu")
-    p.add_argument("--workers", type=int, default=0)
-    p.add_argument("--threads", type=int, help="CPU threads of the runtime")
+    p.add_argument("--workers", type=whole(0), default=0)
+    p.add_argument("--threads", type=positive, help="CPU threads of the runtime")
     p.add_argument("--dtype", choices=("fp32", "bf16", "fp16"), default=None,
                    help="evaluate a checkpoint as `yolopc predict --dtype` runs it (fused, in "
                         "this compute type); default: the training-time evaluation in fp32")
-    p.add_argument("--conf", type=float, default=0.001)
-    p.add_argument("--iou", type=float, default=0.65)
+    p.add_argument("--conf", type=fraction, default=0.001)
+    p.add_argument("--iou", type=fraction, default=0.65)
     add_nms_options(p)
     p.add_argument("--gt", type=Path, help="COCO keypoints ground truth (with --predictions)")
     p.add_argument("--predictions", type=Path, help="COCO results file of any model")
@@ -319,9 +329,11 @@ def run_val(args: argparse.Namespace) -> int:
 
     folder = numbered_folder(args.project, args.name)
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    from yolopc.metrics import metrics_for_json
+
+    (folder / "metrics.json").write_text(json.dumps(metrics_for_json(metrics), indent=1))
     if args.json:
-        print(json.dumps(metrics))
+        print(json.dumps(metrics_for_json(metrics)))
     else:
         print(format_metrics(metrics))
         print(f"\nmetrics written to {folder / 'metrics.json'}")
@@ -337,7 +349,7 @@ def add_info(sub: argparse._SubParsersAction) -> None:
     which.add_argument("--model", help="a preset, e.g. yolo-pc-n (see --list)")
     which.add_argument("--weights", type=Path, help="a checkpoint written by yolopc")
     which.add_argument("--list", action="store_true", help="list the presets")
-    p.add_argument("--imgsz", type=int, default=640, help="input size (default 640)")
+    p.add_argument("--imgsz", type=input_size, default=640, help="input size (default 640)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run_info)
 
@@ -365,11 +377,11 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
     # the defaults of yolopc.demo.DemoOptions (not imported here: it imports torch)
     p.add_argument("--out", type=Path, default=Path("demo"), help="working folder (default demo)")
     p.add_argument("--minutes", type=float, default=5.0, help="training budget (default 5)")
-    p.add_argument("--images", type=int, default=240,
+    p.add_argument("--images", type=positive, default=240,
                    help="synthetic photos (default 240; 12.5%% of them are the test split)")
     p.add_argument("--size", type=_size, default=(640, 480), help="WxH (default 640x480)")
-    p.add_argument("--imgsz", type=int, default=320, help="network input (default 320)")
-    p.add_argument("--batch", type=int, default=8,
+    p.add_argument("--imgsz", type=input_size, default=320, help="network input (default 320)")
+    p.add_argument("--batch", type=positive, default=8,
                    help="batch, not accumulated (default 8: twice the steps of 16 in the budget)")
     p.add_argument("--difficulty", choices=("easy", "normal", "hard"), default="normal")
     p.add_argument("--workers", type=int, default=-1,
@@ -402,15 +414,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+DEBUG_VARIABLE = "YOLOPC_DEBUG"
+"""Set (to anything but empty or 0), an unexpected error shows its Python traceback."""
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``yolopc`` console script. Errors in the input exit 2 with a message."""
+    """Entry point of the ``yolopc`` console script. Errors in the input exit 2 with a one-line
+    message, Ctrl-C exits 130, and an unexpected error exits 1 with its type and message (its
+    traceback with ``YOLOPC_DEBUG=1``)."""
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (FileNotFoundError, FileExistsError, ValueError, KeyError) as error:
+    except (OSError, ValueError, KeyError) as error:
         message = error.args[0] if isinstance(error, KeyError) and error.args else error
         print(f"yolopc {args.command}: error: {message}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"yolopc {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as error:  # a bug, not the user's input: short, with a way to see more
+        if os.environ.get(DEBUG_VARIABLE, "0") not in ("", "0"):
+            raise
+        print(f"yolopc {args.command}: unexpected error: {type(error).__name__}: {error} "
+              f"(run with {DEBUG_VARIABLE}=1 for the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

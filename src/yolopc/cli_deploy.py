@@ -7,26 +7,69 @@ onnxruntime to run an exported model.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
+
+# --- argument types: a bad value is an argparse error naming the option ----------------
+
+
+def fraction(text: str) -> float:
+    """A number from 0 to 1 (a confidence or an IoU)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+        raise argparse.ArgumentTypeError(f"{text} is not within 0 and 1")
+    return value
+
+
+def whole(low: int, high: int | None = None):
+    """An argparse type: a whole number from ``low`` (to ``high``)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if value < low or (high is not None and value > high):
+            within = f"at least {low}" if high is None else f"within {low} and {high}"
+            raise argparse.ArgumentTypeError(f"{value} must be {within}")
+        return value
+    parse.__name__ = "whole number"
+    return parse
+
+
+def input_size(text: str) -> int:
+    """A network input side: a positive multiple of 64 pixels."""
+    value = whole(64)(text)
+    if value % 64:
+        raise argparse.ArgumentTypeError(f"{value} is not a multiple of 64 (e.g. 320 or 640)")
+    return value
+
+
+positive = whole(1)
 
 # --- predict -----------------------------------------------------------------------
 
 
 def add_predict(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("predict", help="find, grade and pose tea shoots in images or videos")
+    p = sub.add_parser("predict", help="find, grade and pose tea shoots in images or videos",
+                       epilog="Exit status: 0 when every input was read, 1 when any could not "
+                              "be (each is named on stderr; the others are still predicted), "
+                              "2 for bad arguments.")
     p.add_argument("sources", nargs="+", help="image or video files, folders, globs")
     p.add_argument("--weights", type=Path, required=True, help="best.pt, or an exported .onnx")
-    p.add_argument("--conf", type=float, default=0.25, help="lowest shoot confidence (0.25)")
-    p.add_argument("--iou", type=float, default=0.45, help="NMS IoU (0.45)")
+    p.add_argument("--conf", type=fraction, default=0.25, help="lowest shoot confidence (0.25)")
+    p.add_argument("--iou", type=fraction, default=0.45, help="NMS IoU (0.45)")
     add_nms_options(p)
-    p.add_argument("--kpt-conf", type=float, default=0.5,
+    p.add_argument("--kpt-conf", type=fraction, default=0.5,
                    help="keypoints below it count as missing for the pose (0.5)")
-    p.add_argument("--max-det", type=int, default=300)
-    p.add_argument("--imgsz", type=int, help="input size (default: the model's)")
-    p.add_argument("--batch", type=int, default=8, help="images per forward pass (8)")
+    p.add_argument("--max-det", type=positive, default=300)
+    p.add_argument("--imgsz", type=input_size, help="input size (default: the model's)")
+    p.add_argument("--batch", type=positive, default=8, help="images per forward pass (8)")
     p.add_argument("--device", default="cpu", help="cpu, cuda or 0 (torch backend)")
-    p.add_argument("--threads", type=int, help="CPU threads of the runtime")
+    p.add_argument("--threads", type=positive, help="CPU threads of the runtime")
     p.add_argument("--backend", choices=("torch", "onnx"), help="default: from the file suffix")
     _add_dtype(p)
     p.add_argument("--save-json", action="store_true", help="a JSON per image (.jsonl per video)")
@@ -48,7 +91,7 @@ def add_nms_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--per-class-nms", dest="agnostic", action="store_false",
                    help="NMS within each grade, as YOLOv7 (default: across grades, so a shoot "
                         "gets one grade)")
-    p.add_argument("--fuse-keypoints", type=float, default=FUSE_KEYPOINTS, metavar="IOU",
+    p.add_argument("--fuse-keypoints", type=fraction, default=FUSE_KEYPOINTS, metavar="IOU",
                    help="each shoot's keypoints become the score-weighted mean of the "
                         f"candidates overlapping it by more than IOU (default {FUSE_KEYPOINTS}; "
                         "0: its own)")
@@ -122,7 +165,7 @@ def run_predict(args: argparse.Namespace) -> int:
         print(f"skipped {path}: {reason}", file=sys.stderr)
     for error in failed:
         print(f"not read: {error}", file=sys.stderr)
-    return 1 if failed and not frames else 0
+    return 1 if failed else 0
 
 
 # --- export ------------------------------------------------------------------------
@@ -132,14 +175,14 @@ def add_export(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("export", help="export a checkpoint to ONNX (decoded output, NMS outside)")
     p.add_argument("--weights", type=Path, required=True)
     p.add_argument("--format", default="onnx", choices=("onnx",))
-    p.add_argument("--imgsz", type=int, help="input size (default: the checkpoint's)")
+    p.add_argument("--imgsz", type=input_size, help="input size (default: the checkpoint's)")
     p.add_argument("--dynamic", action="store_true", help="dynamic batch and image size")
     p.add_argument("--opset", type=int, default=17)
     p.add_argument("--out", type=Path, help="output file (default: WEIGHTS with .onnx)")
     p.add_argument("--int8", action="store_true",
                    help="also write an int8 model (NAME.int8.onnx), calibrated on --data")
     p.add_argument("--data", help="dataset.yaml (or its folder) for the int8 calibration images")
-    p.add_argument("--calib-images", type=int, default=64,
+    p.add_argument("--calib-images", type=positive, default=64,
                    help="calibration images, spread over the split (default 64)")
     p.add_argument("--calib-split", default="train", choices=("train", "val", "test"),
                    help="split of --data to calibrate on (default train)")
@@ -163,6 +206,12 @@ def run_export(args: argparse.Namespace) -> int:
     if (args.data or args.int8_full_range or args.int8_float) and not args.int8:
         raise ValueError("--data, --int8-full-range and --int8-float are for the int8 model; "
                          "add --int8")
+    if args.int8:  # before anything is written
+        from yolopc.data.formats import load_dataset_yaml
+
+        info = load_dataset_yaml(Path(args.data))
+        if not info.splits.get(args.calib_split):
+            raise ValueError(f"{args.data}: no {args.calib_split} split to calibrate with")
     model = YOLOPC.load(args.weights)
     path = model.export(args.format, args.out, args.imgsz, dynamic=args.dynamic,
                         opset=args.opset)
@@ -187,14 +236,14 @@ def add_serve(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("serve", help="an HTTP prediction service (needs the serve extra)")
     p.add_argument("--weights", type=Path, required=True, help="best.pt, or an exported .onnx")
     p.add_argument("--host", default="127.0.0.1")
-    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--port", type=whole(0, 65535), default=8000)
     p.add_argument("--backend", choices=("torch", "onnx"), help="default: from the file suffix")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--threads", type=int, help="CPU threads of the runtime")
+    p.add_argument("--threads", type=positive, help="CPU threads of the runtime")
     _add_dtype(p)
-    p.add_argument("--conf", type=float, default=0.25, help="default shoot confidence")
-    p.add_argument("--kpt-conf", type=float, default=0.5, help="default keypoint confidence")
-    p.add_argument("--max-bytes", type=int, default=20 * 2**20,
+    p.add_argument("--conf", type=fraction, default=0.25, help="default shoot confidence")
+    p.add_argument("--kpt-conf", type=fraction, default=0.5, help="default keypoint confidence")
+    p.add_argument("--max-bytes", type=positive, default=20 * 2**20,
                    help="largest upload accepted (default 20 MiB; larger gets 413)")
     p.set_defaults(func=run_serve)
 

@@ -114,6 +114,38 @@ class TrainConfig:
     ``yolov7``, YOLOv7-pose's own."""
     extra: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        problem = self.problem()
+        if problem:
+            raise ValueError(problem)
+
+    def problem(self) -> str | None:
+        """What makes these settings untrainable (a size of 0, no epoch...), or None."""
+        whole = {"epochs": 1, "batch": 1, "workers": -1, "patience": 0, "nbs": 1,
+                 "close_mosaic": 0, "precise_bn": 0, "max_det": 1}
+        for key, low in whole.items():
+            if getattr(self, key) < low:
+                return f"{key} {getattr(self, key)}: must be at least {low}"
+        if self.imgsz < 64 or self.imgsz % 64:
+            return (f"imgsz {self.imgsz}: must be a positive multiple of 64 (the largest "
+                    "stride), e.g. 320 or 640")
+        if not self.lr0 > 0 or not self.lrf > 0:
+            return f"lr0 {self.lr0} and lrf {self.lrf} must be positive"
+        for key in ("time_limit", "warmup_epochs", "degrees", "translate", "shear",
+                    "box_weight", "obj_weight", "cls_weight", "kpt_weight", "kpt_vis_weight",
+                    "kpt_l1_weight", "kpt_sigma_final", "weight_decay", "clip_grad"):
+            if not getattr(self, key) >= 0:  # also refuses nan
+                return f"{key} {getattr(self, key)}: must be 0 or more"
+        for key in ("mosaic", "fliplr", "flipud", "hsv_h", "hsv_s", "hsv_v", "val_conf",
+                    "momentum"):
+            if not 0 <= getattr(self, key) <= 1:
+                return f"{key} {getattr(self, key)}: must be within 0 and 1"
+        if not 0 <= self.scale < 1:
+            return f"scale {self.scale}: must be within 0 and 1 (1 would shrink images to nothing)"
+        if not 0 < self.val_iou <= 1:
+            return f"val_iou {self.val_iou}: must be within 0 (excluded) and 1"
+        return None
+
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
         data["kpt_loss_sigmas"] = list(self.kpt_loss_sigmas)

@@ -30,7 +30,7 @@ from yolopc.engine.fit import fit
 from yolopc.inference.predictor import Predictor, TorchBackend, read_camera
 from yolopc.inference.results import Results
 from yolopc.inference.writer import PredictionWriter
-from yolopc.metrics.breakdown import format_metrics
+from yolopc.metrics.breakdown import format_metrics, metrics_for_json
 
 HOLDOUT_SEED_OFFSET = 10_000
 """Held-out scenes use seeds far from the training scenes'."""
@@ -109,7 +109,7 @@ def run_demo(options: DemoOptions) -> dict[str, Path]:
                         workers=0, progress=options.progress)
     print(format_metrics(metrics))
     metrics_path = out / "metrics.json"
-    metrics_path.write_text(json.dumps(metrics, indent=1))
+    metrics_path.write_text(json.dumps(metrics_for_json(metrics), indent=1))
 
     print(f"[6/6] predict: {options.holdout} unseen scenes with depth maps")
     synthesize(holdout_dir, options.holdout, seed=options.seed + HOLDOUT_SEED_OFFSET,

@@ -32,9 +32,14 @@ def test_absent_slots_are_written_as_zeros():
 
 def test_malformed_row_names_the_file_and_line():
     with pytest.raises(ValueError, match=r"a\.txt:2: expected 23 values"):
-        formats.parse_yolo_rows("0 " + "0.5 " * 22 + "\n0 0.5 0.5", 10, 10, source="a.txt")
+        formats.parse_yolo_rows(VALID_ROW + "\n0 0.5 0.5", 10, 10, source="a.txt")
     with pytest.raises(ValueError, match="class id 7"):
-        formats.parse_yolo_rows("7 " + "0.5 " * 22, 10, 10)
+        formats.parse_yolo_rows("7" + VALID_ROW[1:], 10, 10)
+    with pytest.raises(ValueError, match=r"a\.txt:1: bud_top visibility 0.5 is not 0, 1 or 2"):
+        formats.parse_yolo_rows("0 " + "0.5 " * 22, 10, 10, source="a.txt")
+
+
+VALID_ROW = "0 0.5 0.5 0.4 0.6" + " 0.5 0.5 2" * 6
 
 
 def test_coco_annotations_use_area_w_times_h_and_occlusion():

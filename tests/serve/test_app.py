@@ -169,8 +169,8 @@ def test_depth_and_camera_give_3d(client, inputs, camera_as_json):
 def test_a_large_jpeg_is_decoded_reduced_and_answered_in_file_pixels(monkeypatch, inputs):
     decoded, decode = [], app_module.decode_image_at_least
 
-    def spy(data, source, side):
-        image, size = decode(data, source, side)
+    def spy(data, source, side, max_pixels):
+        image, size = decode(data, source, side, max_pixels)
         decoded.append(image.shape)
         return image, size
 

@@ -40,6 +40,7 @@ CAMERA_FILE = "camera.json"
 DEPTH_SUFFIXES = ("_depth.png", "_depth.npy")
 """How a depth map beside an image is named: the image's stem and one of these."""
 NO_USABLE_SHOOT = "no_usable_shoot"
+RENAMED_OUTPUT = "renamed_output"
 
 
 @dataclass
@@ -88,9 +89,12 @@ def find_labelme_files(src: Path, exclude: Path | None = None) -> list[Path]:
     for path in sorted(Path(src).rglob("*.json")):
         if path.name == CAMERA_FILE:
             continue
-        if exclude is not None and path.resolve().is_relative_to(exclude):
-            continue
-        files.append(path)
+        try:
+            inside_exclude = exclude is not None and path.resolve().is_relative_to(exclude)
+        except (OSError, RuntimeError):  # a symlink loop: reported when it is read
+            inside_exclude = False
+        if not inside_exclude:
+            files.append(path)
     return files
 
 
@@ -98,9 +102,29 @@ def _relative(path: Path, root: Path) -> str:
     return path.relative_to(root).as_posix() if path.is_relative_to(root) else str(path)
 
 
-def _output_stem(parsed: LabelmeFile) -> str:
-    """``day1/IMG_1.json`` -> ``day1__IMG_1``: unique and flat."""
-    return Path(parsed.name).with_suffix("").as_posix().replace("/", "__")
+def output_stems(names: list[str]) -> list[str]:
+    """Flat, unique output stems of source JSON names (relative paths), in the same order.
+
+    ``day1/IMG_1.json`` -> ``day1__IMG_1``. Two sources that flatten to one stem (``a/x.json``
+    and ``a__x.json``), or to stems that differ only in case (one file on Windows and macOS),
+    keep it in sorted order of their names for the first and get ``~2``, ``~3``... after it
+    for the others.
+    """
+    flat = [Path(name).with_suffix("").as_posix().replace("/", "__") for name in names]
+    taken = {stem.casefold() for stem in flat}
+    seen: set[str] = set()
+    stems = [""] * len(names)
+    for i in sorted(range(len(names)), key=lambda i: names[i]):
+        stem = flat[i]
+        if stem.casefold() in seen:
+            n = 2
+            while f"{stem}~{n}".casefold() in taken:
+                n += 1
+            stem = f"{stem}~{n}"
+            taken.add(stem.casefold())
+        seen.add(stem.casefold())
+        stems[i] = stem
+    return stems
 
 
 def _source_photo_key(parsed: LabelmeFile) -> str:
@@ -227,6 +251,9 @@ def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
     src, dst = Path(src), Path(dst)
     if not src.is_dir():
         raise FileNotFoundError(f"{src}: no such folder")
+    if src.resolve().is_relative_to(dst.resolve()):
+        raise ValueError(f"{src} lies inside the destination {dst}: write the dataset to a "
+                         "folder outside the Labelme files")
     if options.box_from not in (None, "keypoints"):
         raise ValueError(f"--box-from {options.box_from!r}: only 'keypoints' is supported")
     if options.default_class not in ("auto", *schema.CLASS_NAMES):
@@ -241,7 +268,11 @@ def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
     for path in progress_bar(files, enabled=progress, desc="reading Labelme files", unit="file"):
         parsed, image = read_labelme(path, src, resolver, grouping)
         problems.extend(parsed.problems)
-        record = {"json": parsed.name, "json_sha256": _sha256(path.read_bytes()),
+        try:
+            json_sha256 = _sha256(path.read_bytes())
+        except OSError:  # unreadable: read_labelme reported it
+            json_sha256 = None
+        record = {"json": parsed.name, "json_sha256": json_sha256,
                   "image_from": parsed.image_from, "split": None}
         source_records[parsed.name] = record
         if image is None:
@@ -268,6 +299,12 @@ def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
     splits = split_groups(group_of, [p.name for p in parsed_files], options.test_count,
                           options.test_ratio, options.val_ratio, options.seed)
 
+    stems = output_stems([parsed.name for parsed in parsed_files])
+    for parsed, stem in zip(parsed_files, stems):
+        if stem != Path(parsed.name).with_suffix("").as_posix().replace("/", "__"):
+            problems.append(Problem(parsed.name, "file", RENAMED_OUTPUT,
+                                    f"another file flattens to the same output name; written as "
+                                    f"{stem}", "kept"))
     images = Counter(splits)
     shoots = Counter(schema.CLASS_NAMES[c] for p in parsed_files for c in p.shoots.classes)
     report = ConvertReport(len(files), dict(images), {n: shoots.get(n, 0)
@@ -282,10 +319,10 @@ def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
     _prepare_destination(dst, options.overwrite)
     coco: dict[str, tuple[list, list]] = {split: ([], []) for split in formats.SPLITS}
     written_images, written_depths = [], []
-    order = sorted(range(len(parsed_files)), key=lambda i: _output_stem(parsed_files[i]))
+    order = sorted(range(len(parsed_files)), key=lambda i: stems[i])
     for i in progress_bar(order, enabled=progress, desc="writing dataset", unit="image"):
         parsed, split = parsed_files[i], splits[i]
-        stem = _output_stem(parsed)
+        stem = stems[i]
         image_rel = f"images/{split}/{stem}{parsed.image_suffix}"
         data = _image_bytes(parsed)
         (dst / image_rel).write_bytes(data)

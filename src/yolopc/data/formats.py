@@ -90,6 +90,30 @@ def format_yolo_rows(shoots: Shoots, width: int, height: int) -> str:
     return "\n".join(lines) + ("\n" if lines else "")
 
 
+ROW_TOLERANCE = 1e-3
+"""How far past [0, 1] a normalised value may lie (rounding of a box drawn to the edge)."""
+
+
+def _row_problem(values: np.ndarray) -> str | None:
+    """What is wrong with a row's 4 + 3K numbers (normalised box, then x y v per slot), if
+    anything: the rows :func:`format_yolo_rows` writes have none of these."""
+    if not np.isfinite(values).all():
+        return "a value is not finite (nan or inf)"
+    low, high = -ROW_TOLERANCE, 1 + ROW_TOLERANCE
+    cx, cy, w, h = values[:4]
+    if not (low <= cx <= high and low <= cy <= high):
+        return f"box centre ({cx:g}, {cy:g}) is outside the image (normalised 0-1)"
+    if not (0 < w <= high and 0 < h <= high):
+        return f"box size {w:g} x {h:g} is not within (0, 1] of the image"
+    kpts = values[4:].reshape(schema.NUM_KEYPOINTS, 3)
+    for slot, (x, y, v) in zip(schema.KEYPOINT_NAMES, kpts):
+        if v not in (0, 1, 2):
+            return f"{slot} visibility {v:g} is not 0, 1 or 2"
+        if v > 0 and not (low <= x <= high and low <= y <= high):
+            return f"{slot} ({x:g}, {y:g}) is outside the image (normalised 0-1)"
+    return None
+
+
 def parse_yolo_rows(text: str, width: int, height: int, source: str = "<labels>") -> Shoots:
     """Inverse of :func:`format_yolo_rows`: rows -> :class:`Shoots` in pixels.
 
@@ -113,6 +137,9 @@ def parse_yolo_rows(text: str, width: int, height: int, source: str = "<labels>"
             raise ValueError(f"{source}:{number}: not a number ({error})") from None
         if not 0 <= cls < schema.NUM_CLASSES:
             raise ValueError(f"{source}:{number}: class id {cls} is not one of 0..1")
+        problem = _row_problem(values)
+        if problem:
+            raise ValueError(f"{source}:{number}: {problem}")
         cx, cy, w, h = values[:4] * (width, height, width, height)
         boxes.append([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2])
         kpts = values[4:].reshape(schema.NUM_KEYPOINTS, 3).copy()
@@ -331,7 +358,11 @@ def load_dataset_yaml(path: Path) -> DatasetInfo:
     # dataset reads its own files. A YAML kept elsewhere points at its data with ``path``.
     base = Path(data.get("path") or ".")
     root = base if base.is_absolute() else (path.parent / base).resolve()
-    if (path.parent / "images").is_dir() or not root.is_dir():
+    if (path.parent / "images").is_dir():
+        root = path.parent.resolve()
+    elif not root.is_dir():
+        if data.get("path"):
+            raise FileNotFoundError(f"{path}: its path {data['path']!r} is no folder ({root})")
         root = path.parent.resolve()
     splits = {s: root / data[s] for s in SPLITS if data.get(s)}
     sigmas = tuple(float(s) for s in data.get("eval_oks_sigmas", schema.DEFAULT_EVAL_OKS_SIGMAS))

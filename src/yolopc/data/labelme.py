@@ -19,7 +19,7 @@ import numpy as np
 
 from yolopc import schema
 from yolopc.data.formats import IMAGE_SUFFIXES, Shoots
-from yolopc.data.imageio import ImageReadError, decode_image, read_image
+from yolopc.data.imageio import ImageReadError, ImageTooLargeError, decode_image, read_image
 from yolopc.data.labels import LabelResolver
 
 # Problem kinds: the machine-readable names that manifest.json and the summary table use.
@@ -142,6 +142,8 @@ def _image_candidates(json_path: Path, declared: str | None) -> list[Path]:
         declared_path = Path(as_posix)
         if not declared_path.is_absolute() and not PureWindowsPath(declared).drive:
             candidates.append(Path(os.path.normpath(folder / declared_path)))
+        elif declared_path.is_absolute():  # a photo elsewhere on this machine
+            candidates.append(declared_path)
         candidates.append(folder / declared_path.name)
     seen, unique = set(), []
     for path in candidates:
@@ -157,17 +159,22 @@ def _resolve_image(record: dict[str, Any], parsed: LabelmeFile, rel: str) -> np.
     parsed.declared_image = declared
     declared_size = (record.get("imageWidth"), record.get("imageHeight"))
     file_image, file_path = None, None
+    too_large: list[str] = []  # why an image that is there was refused
     for path in _image_candidates(parsed.json_path, declared):
         try:
             file_image, file_path = read_image(path), path
             break
+        except ImageTooLargeError as error:
+            too_large.append(str(error))
         except ImageReadError:
             continue
     data = _image_data(record)
     data_image = None
     if data is not None:
         try:
-            data_image = decode_image(data, f"{rel}: imageData")
+            data_image = decode_image(data, "imageData")
+        except ImageTooLargeError as error:
+            too_large.append(str(error))
         except ImageReadError:
             data_image = None
 
@@ -198,9 +205,10 @@ def _resolve_image(record: dict[str, Any], parsed: LabelmeFile, rel: str) -> np.
                     f"{wanted}; the real image is used")
     else:
         where = f"imagePath {declared!r}" if declared else "no imagePath"
+        why = f" ({'; '.join(too_large)})" if too_large else ""
         parsed.problems.append(Problem(
             rel, "image", MISSING_IMAGE,
-            f"no readable image next to the file, at {where}, or in imageData; "
+            f"no readable image next to the file, at {where}, or in imageData{why}; "
             "all shapes skipped"))
         return None
     if note:
@@ -414,6 +422,10 @@ def read_labelme(json_path: Path, root: Path, resolver: LabelResolver | None = N
         record = json.loads(json_path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
         parsed.problems.append(Problem(rel, "file", UNREADABLE_JSON, f"cannot read JSON: {error}"))
+        return parsed, None
+    except RecursionError:
+        parsed.problems.append(Problem(rel, "file", UNREADABLE_JSON,
+                                       "cannot read JSON: nested too deeply"))
         return parsed, None
     if not isinstance(record, dict) or not isinstance(record.get("shapes"), list):
         parsed.problems.append(Problem(rel, "file", NOT_LABELME,

@@ -15,10 +15,12 @@ Each epoch reseeds every random generator from ``seed + epoch``, so a run resume
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import random
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -217,10 +219,22 @@ def _resume_state(config: TrainConfig) -> tuple[TrainConfig, dict[str, Any], Pat
     return saved, checkpoint, path.parent.parent
 
 
+@contextlib.contextmanager
+def interrupt_hint(last: Path, log: Callable[[str], Any]) -> Iterator[None]:
+    """On Ctrl-C, say where the last finished epoch is and how to go on, then stop."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        if last.is_file():
+            log(f"\ninterrupted: {last} holds the last finished epoch; "
+                f"`yolopc train --resume {last}` continues the run")
+        else:
+            log("\ninterrupted before the first epoch ended: nothing to resume")
+        raise
+
+
 def fit(config: TrainConfig, progress: bool = True) -> Path:
     """Train as ``config`` says; returns the run folder."""
-    if config.imgsz % 64:
-        raise ValueError(f"imgsz {config.imgsz}: must be a multiple of 64 (the largest stride)")
     checkpoint = None
     if config.resume:
         config, checkpoint, run_dir = _resume_state(config)
@@ -305,75 +319,76 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
     requested_epochs = config.epochs if checkpoint is None else int(
         checkpoint["train_state"].get("epoch_bound", config.epochs))
     state = None
-    for epoch in range(start_epoch, requested_epochs):
-        started = time.time()
-        seed_everything(config.seed + epoch)
-        train_set.reseed(config.seed + epoch)
-        dist.set_epoch(loader, config.seed + epoch)
-        if config.close_mosaic and epoch >= config.epochs - config.close_mosaic:
-            train_set.augment.mosaic = 0.0
-        criterion.sigmas = torch.tensor(loss_sigmas(config, epoch), dtype=torch.float32)
-        losses = train_one_epoch(
-            train_model, criterion, loader, optimizer, device, epoch, ema=ema,
-            schedule=lambda i, e=epoch: schedule(e, i), scaler=scaler, bf16=config.bf16,
-            amp=config.amp, clip_grad=config.clip_grad, first_iteration=epoch * len(loader),
-            grad_groups=grad_groups, progress=progress and is_main, log=log)
-        if config.time_limit:  # re-estimated each epoch (saved with the checkpoint)
-            ran_s = time.time() - fit_started
-            per_epoch = ran_s / (epoch + 1 - start_epoch)
-            left_s = config.time_limit * 60 - spent_before - ran_s
-            fits = epoch + 1 + epochs_within(left_s / 60, per_epoch, at_least=0)
-            fits = dist.broadcast_int(min(requested_epochs, fits))
-            if fits != config.epochs:
-                config.epochs = fits
-                log(f"time limit {config.time_limit:g} min: training {config.epochs} epochs "
-                    f"({per_epoch:.0f} s each)")
-        stop = False
-        if is_main:
-            eval_model = ema.model if ema is not None else unwrap(model)
-            if config.precise_bn:
-                recompute_bn_statistics(
-                    eval_model, (b.to(device).float().div_(255) for b in bn_batches),
-                    config.precise_bn)
-            metrics = {}
-            if val_loader is not None:
-                metrics = evaluate(eval_model, val_loader, device, conf=config.val_conf,
-                                   iou=config.val_iou, max_det=config.max_det, sigmas=sigmas,
-                                   progress=progress)
-            # Without validation every epoch counts as the best so far: best.pt is the latest,
-            # written once at the end (see below) instead of after every epoch.
-            score = fitness(metrics) if metrics else float(epoch)
-            improved = score > best_fitness
-            best_fitness = max(best_fitness, score)
-            stale = 0 if improved else stale + 1
-            state = checkpoint_dict(
-                eval_model, config.imgsz, config.to_dict(), metrics, epoch=epoch,
-                train_state={"model": unwrap(model).state_dict(),
-                             "optimizer": optimizer.state_dict(),
-                             "ema_updates": ema.updates if ema is not None else 0,
-                             "best_fitness": best_fitness, "stale_epochs": stale,
-                             "elapsed_s": spent_before + time.time() - fit_started,
-                             "epoch_bound": requested_epochs})
-            save_checkpoint(weights_dir / "last.pt", state)
-            if improved and metrics:  # best.pt is for inference: no optimiser or raw weights
-                save_checkpoint(weights_dir / "best.pt", inference_state(state))
-            row = {"epoch": epoch, **{_column(k): round(v, 5) for k, v in losses.items()},
-                   **metric_columns(metrics),
-                   "lr": optimizer.param_groups[0]["lr"], "fitness": round(fitness(metrics), 5),
-                   "seconds": round(time.time() - started, 1)}
-            _write_results(run_dir / "results.csv", row)
-            if plot_due(time.time() - last_plot, plot_cost):
-                plot_started = time.time()
-                plot_results(run_dir / "results.csv", run_dir / "results.png")
-                last_plot = time.time()
-                plot_cost = last_plot - plot_started
-            log(_epoch_line(row))
-            if config.patience and stale >= config.patience:
-                log(f"no improvement for {stale} epochs (patience {config.patience}); stopping")
-                stop = True
-        stop = stop or epoch + 1 >= config.epochs
-        if dist.broadcast_flag(stop):
-            break
+    with interrupt_hint(weights_dir / "last.pt", log):
+        for epoch in range(start_epoch, requested_epochs):
+            started = time.time()
+            seed_everything(config.seed + epoch)
+            train_set.reseed(config.seed + epoch)
+            dist.set_epoch(loader, config.seed + epoch)
+            if config.close_mosaic and epoch >= config.epochs - config.close_mosaic:
+                train_set.augment.mosaic = 0.0
+            criterion.sigmas = torch.tensor(loss_sigmas(config, epoch), dtype=torch.float32)
+            losses = train_one_epoch(
+                train_model, criterion, loader, optimizer, device, epoch, ema=ema,
+                schedule=lambda i, e=epoch: schedule(e, i), scaler=scaler, bf16=config.bf16,
+                amp=config.amp, clip_grad=config.clip_grad, first_iteration=epoch * len(loader),
+                grad_groups=grad_groups, progress=progress and is_main, log=log)
+            if config.time_limit:  # re-estimated each epoch (saved with the checkpoint)
+                ran_s = time.time() - fit_started
+                per_epoch = ran_s / (epoch + 1 - start_epoch)
+                left_s = config.time_limit * 60 - spent_before - ran_s
+                fits = epoch + 1 + epochs_within(left_s / 60, per_epoch, at_least=0)
+                fits = dist.broadcast_int(min(requested_epochs, fits))
+                if fits != config.epochs:
+                    config.epochs = fits
+                    log(f"time limit {config.time_limit:g} min: training {config.epochs} epochs "
+                        f"({per_epoch:.0f} s each)")
+            stop = False
+            if is_main:
+                eval_model = ema.model if ema is not None else unwrap(model)
+                if config.precise_bn:
+                    recompute_bn_statistics(
+                        eval_model, (b.to(device).float().div_(255) for b in bn_batches),
+                        config.precise_bn)
+                metrics = {}
+                if val_loader is not None:
+                    metrics = evaluate(eval_model, val_loader, device, conf=config.val_conf,
+                                       iou=config.val_iou, max_det=config.max_det, sigmas=sigmas,
+                                       progress=progress)
+                # Without validation every epoch counts as the best so far: best.pt is the latest,
+                # written once at the end (see below) instead of after every epoch.
+                score = fitness(metrics) if metrics else float(epoch)
+                improved = score > best_fitness
+                best_fitness = max(best_fitness, score)
+                stale = 0 if improved else stale + 1
+                state = checkpoint_dict(
+                    eval_model, config.imgsz, config.to_dict(), metrics, epoch=epoch,
+                    train_state={"model": unwrap(model).state_dict(),
+                                 "optimizer": optimizer.state_dict(),
+                                 "ema_updates": ema.updates if ema is not None else 0,
+                                 "best_fitness": best_fitness, "stale_epochs": stale,
+                                 "elapsed_s": spent_before + time.time() - fit_started,
+                                 "epoch_bound": requested_epochs})
+                save_checkpoint(weights_dir / "last.pt", state)
+                if improved and metrics:  # best.pt is for inference: no optimiser or raw weights
+                    save_checkpoint(weights_dir / "best.pt", inference_state(state))
+                row = {"epoch": epoch, **{_column(k): round(v, 5) for k, v in losses.items()},
+                       **metric_columns(metrics),
+                       "lr": optimizer.param_groups[0]["lr"], "fitness": round(fitness(metrics), 5),
+                       "seconds": round(time.time() - started, 1)}
+                _write_results(run_dir / "results.csv", row)
+                if plot_due(time.time() - last_plot, plot_cost):
+                    plot_started = time.time()
+                    plot_results(run_dir / "results.csv", run_dir / "results.png")
+                    last_plot = time.time()
+                    plot_cost = last_plot - plot_started
+                log(_epoch_line(row))
+                if config.patience and stale >= config.patience:
+                    log(f"no improvement for {stale} epochs (patience {config.patience}); stopping")
+                    stop = True
+            stop = stop or epoch + 1 >= config.epochs
+            if dist.broadcast_flag(stop):
+                break
     if is_main and state is not None:
         plot_results(run_dir / "results.csv", run_dir / "results.png")
         if not state["metrics"]:

@@ -85,6 +85,11 @@ def onnx_metadata(model: YOLOPose, imgsz: int, dynamic: bool, batch: int = 1) ->
     }
 
 
+OPSETS = (11, 20)
+"""The ONNX opsets the export supports: the model's ops need 11; 20 is the newest the
+TorchScript-based exporter writes."""
+
+
 def export_onnx(
     model: YOLOPose,
     path: str | Path,
@@ -113,6 +118,9 @@ def export_onnx(
         raise ValueError(f"imgsz must be a positive multiple of {MULTIPLE}, got {imgsz}")
     if batch < 1:
         raise ValueError(f"batch must be at least 1, got {batch}")
+    if not OPSETS[0] <= opset <= OPSETS[1]:
+        raise ValueError(f"opset {opset}: the export needs an ONNX opset from {OPSETS[0]} "
+                         f"(cumsum) to {OPSETS[1]} (the TorchScript exporter's newest)")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     wrapper = DecodedOutput(copy.deepcopy(model).cpu().float().eval().fuse()).eval()

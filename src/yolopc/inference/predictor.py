@@ -23,11 +23,12 @@ import cv2
 import numpy as np
 
 from yolopc.data.formats import Shoots
-from yolopc.data.imageio import ImageReadError
+from yolopc.data.imageio import read_depth_map
 from yolopc.data.transforms import pad_to_square, resize_long_side
 from yolopc.inference.nms import FUSE_KEYPOINTS, postprocess_image, scale_shoots
 from yolopc.inference.results import Results
 from yolopc.inference.sources import Frame, Source, iter_frames
+from yolopc.pose.depth import check_intrinsics
 
 
 class Backend(Protocol):
@@ -52,8 +53,9 @@ class TorchBackend:
 
     dtype: ``fp32``; ``bf16`` (CPUs with AVX-512 BF16 or AMX, and GPUs); ``fp16`` (GPUs);
     ``half``: fp16 on a GPU, bf16 on a CPU; or ``auto``: fp32 and the half type the device runs
-    natively (bf16 on such a CPU, fp16 on a GPU) each run a few images at ``imgsz`` and the
-    faster is kept, the half type only when it is at least 10% faster. The choice and its
+    natively (bf16 on such a CPU, fp16 on a GPU) run alternately on a few images at ``imgsz``
+    and the faster is kept, the half type only when it is at least 10% faster in the median
+    pair. The choice and its
     timings are in ``dtype`` and ``dtype_timings`` (milliseconds per image). The network runs in
     that dtype; decoding (boxes and keypoints in pixels) and the output always stay float32, and
     so do the anchors.
@@ -114,27 +116,33 @@ class TorchBackend:
             supported = False
         return "bf16" if supported else None
 
-    def _fastest(self, runs: int = 3) -> tuple[str, Any]:
-        """``(dtype, network)`` of the faster of fp32 and the native half type, each timed on
-        ``runs`` images after a warm-up (the median is kept in ``dtype_timings``)."""
+    def _fastest(self, runs: int = 5) -> tuple[str, Any]:
+        """``(dtype, network)`` of the faster of fp32 and the native half type. After a warm-up
+        of each, the two run alternately ``runs`` times, so that a busy machine slows both
+        alike; the half type is kept when the median of its per-pair time ratios is under 0.9.
+        ``dtype_timings`` holds each one's median milliseconds per image."""
         import time
 
         half = self.native_half()
         if half is None:
             return "fp32", self._float
         images = np.random.default_rng(0).random((1, 3, self.imgsz, self.imgsz), np.float32)
-        candidates = {}
-        for dtype in ("fp32", half):
-            self.dtype, self.network = dtype, self._in_dtype(dtype)  # what __call__ runs
-            candidates[dtype] = self.network
-            self(images)  # warm-up: oneDNN builds its kernels on the first call
-            times = []
-            for _ in range(runs):
-                start = time.perf_counter()
-                self(images)
-                times.append((time.perf_counter() - start) * 1000)
-            self.dtype_timings[dtype] = sorted(times)[runs // 2]
-        chosen = half if self.dtype_timings[half] < 0.9 * self.dtype_timings["fp32"] else "fp32"
+        candidates = {dtype: self._in_dtype(dtype) for dtype in ("fp32", half)}
+
+        def timed(dtype: str) -> float:
+            self.dtype, self.network = dtype, candidates[dtype]  # what __call__ runs
+            start = time.perf_counter()
+            self(images)
+            return (time.perf_counter() - start) * 1000
+
+        for dtype in candidates:  # warm-up: oneDNN builds its kernels on the first calls
+            timed(dtype)
+            timed(dtype)
+        pairs = [(timed("fp32"), timed(half)) for _ in range(runs)]
+        for i, dtype in enumerate(("fp32", half)):
+            self.dtype_timings[dtype] = float(np.median([pair[i] for pair in pairs]))
+        ratio = float(np.median([h / f for f, h in pairs]))
+        chosen = half if ratio < 0.9 else "fp32"
         return chosen, candidates[chosen]
 
     def __call__(self, images: np.ndarray) -> np.ndarray:
@@ -207,12 +215,7 @@ def letterbox_image(image: np.ndarray, imgsz: int) -> tuple[np.ndarray, tuple, t
 
 def read_depth(path: Path, image_size: tuple[int, int]) -> np.ndarray:
     """A depth map (16-bit PNG in mm, or ``.npy``) whose (width, height) must be ``image_size``."""
-    if path.suffix.lower() == ".npy":
-        depth = np.load(path)
-    else:
-        depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if depth is None or depth.ndim != 2:
-        raise ImageReadError(f"{path}: not a single-channel depth map")
+    depth = read_depth_map(path)
     if (depth.shape[1], depth.shape[0]) != tuple(image_size):
         raise ValueError(f"{path}: depth map is {depth.shape[1]}x{depth.shape[0]} but its image "
                          f"is {image_size[0]}x{image_size[1]}")
@@ -230,16 +233,22 @@ def find_depth(depth_dir: Path, image_path: Path) -> Path | None:
     return None
 
 
-def read_camera(path: str | Path) -> dict[str, float]:
-    """Pinhole intrinsics from a JSON file with ``fx``, ``fy``, ``cx``, ``cy`` (pixels)."""
+def read_camera(path: str | Path) -> dict[str, Any]:
+    """Pinhole intrinsics from a JSON file with ``fx``, ``fy``, ``cx``, ``cy`` (pixels), checked
+    (:func:`~yolopc.pose.depth.check_intrinsics`); ``ValueError`` naming the file."""
     path = Path(path)
     try:
         camera = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as error:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
         raise ValueError(f"{path}: cannot read camera intrinsics ({error})") from None
-    missing = [key for key in ("fx", "fy", "cx", "cy") if key not in camera]
-    if missing:
-        raise ValueError(f"{path}: camera intrinsics lack {', '.join(missing)}")
+    except RecursionError:
+        raise ValueError(f"{path}: cannot read camera intrinsics (nested too deeply)") from None
+    if not isinstance(camera, dict):
+        raise ValueError(f"{path}: expected a JSON object with fx, fy, cx, cy")
+    try:
+        check_intrinsics(camera)
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from None
     return camera
 
 

@@ -100,11 +100,14 @@ def _check_array(array: np.ndarray, name: str) -> np.ndarray:
 
 
 def read_video(path: Path) -> Iterator[Frame]:
-    """Every frame of a video file; one error frame when it cannot be opened."""
+    """Every frame of a video file; one error frame when it cannot be opened, and one after
+    the last frame when the file ends more than a frame short of the count its header declares
+    (a truncated file; containers may round the count by one)."""
     capture = cv2.VideoCapture(str(path))
     if not capture.isOpened():
         yield Frame(str(path), path, None, None, f"{path}: cannot open the video")
         return
+    declared = int(capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
     index = 0
     try:
         while True:
@@ -117,6 +120,10 @@ def read_video(path: Path) -> Iterator[Frame]:
         capture.release()
     if index == 0:
         yield Frame(str(path), path, None, None, f"{path}: the video holds no readable frame")
+    elif index < declared - 1:
+        yield Frame(str(path), path, None, None,
+                    f"{path}: read {index} of the {declared} frames its header declares "
+                    "(truncated?)")
 
 
 def iter_frames(sources: Iterable[Source], min_side: int | None = None) -> Iterator[Frame]:

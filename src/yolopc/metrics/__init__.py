@@ -18,7 +18,12 @@ occlusion breakdowns, APK and NME need the matching itself. Definitions: DESIGN.
 - :mod:`~yolopc.metrics.coco_files`: COCO ground truth and results files
 """
 
-from yolopc.metrics.breakdown import Evaluator, compute_metrics, format_metrics
+from yolopc.metrics.breakdown import (
+    Evaluator,
+    compute_metrics,
+    format_metrics,
+    metrics_for_json,
+)
 from yolopc.metrics.coco_files import (
     coco_results,
     evaluate_coco_files,
@@ -28,6 +33,7 @@ from yolopc.metrics.coco_files import (
 from yolopc.metrics.detection import Predictions
 
 __all__ = [
+    "metrics_for_json",
     "Evaluator",
     "Predictions",
     "coco_results",

@@ -14,8 +14,10 @@ Only bins and levels that occur are reported, in the order of ``schema.LIGHTING_
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -245,6 +247,19 @@ def _check_classes(classes: np.ndarray, image_id: int | str, what: str) -> None:
 _SUMMARY_COLUMNS = ("box_P", "box_R", "box_AP50", "box_AP50_95", "pose_AP50", "pose_AP50_95",
                     "APK", "NME")
 _OCCLUSION_COLUMNS = ("box_AP50", "pose_AP50", "APK", "NME")
+
+
+def metrics_for_json(metrics: Any) -> Any:
+    """A copy of ``metrics`` for ``metrics.json``: every -1 (nothing to judge, e.g. the NME of
+    ``leaf2_top`` on a split without Bud2) and every non-finite number becomes ``None`` (JSON
+    null), so a script that averages the values cannot take them for measurements."""
+    if isinstance(metrics, dict):
+        return {key: metrics_for_json(value) for key, value in metrics.items()}
+    if isinstance(metrics, (list, tuple)):
+        return [metrics_for_json(value) for value in metrics]
+    if isinstance(metrics, float) and (metrics == -1.0 or not math.isfinite(metrics)):
+        return None
+    return metrics
 
 
 def format_metrics(metrics: dict) -> str:

@@ -68,6 +68,10 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     try:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # arbitrary bytes can fail inside the unpickler in many ways
+        if "weights only load failed" in str(error).lower():
+            raise CheckpointError(f"{path}: holds Python objects besides tensors and plain data; "
+                                  "refused, since loading them could run code from the file "
+                                  "(a yolopc checkpoint holds none)") from None
         first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error)
         raise CheckpointError(f"{path}: not a readable checkpoint (truncated or not written by "
                               f"torch.save: {first_line})") from None
@@ -80,12 +84,29 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     return checkpoint
 
 
+def _check_schema(checkpoint: dict[str, Any], config: ModelConfig, source: str) -> None:
+    """The classes and keypoint slots of a checkpoint must be the ones this code decodes."""
+    wanted = (schema.NUM_CLASSES, schema.NUM_KEYPOINTS)
+    if (config.num_classes, config.num_keypoints) != wanted:
+        raise CheckpointError(
+            f"{source}: a model of {config.num_classes} classes and {config.num_keypoints} "
+            f"keypoint slots; yolopc reads {wanted[0]} classes ({', '.join(schema.CLASS_NAMES)}) "
+            f"and {wanted[1]} keypoint slots")
+    for key, names in (("class_names", schema.CLASS_NAMES),
+                       ("keypoint_names", schema.KEYPOINT_NAMES)):
+        given = checkpoint.get(key)
+        if given is not None and list(given) != list(names):
+            raise CheckpointError(f"{source}: {key} {list(given)} are not yolopc's "
+                                  f"{list(names)}")
+
+
 def model_from_checkpoint(checkpoint: dict[str, Any], source: str = "checkpoint") -> YOLOPose:
     """Rebuild the exact model of a checkpoint dict (config, weights, anchors)."""
     try:
         config = ModelConfig.from_dict(checkpoint["model_config"])
     except (KeyError, TypeError, ValueError) as error:
         raise CheckpointError(f"{source}: bad model_config ({error})") from None
+    _check_schema(checkpoint, config, source)
     model = YOLOPose(config)
     state = checkpoint.get("model_state")
     if not isinstance(state, dict):

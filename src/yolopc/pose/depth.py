@@ -43,15 +43,45 @@ def _reason_no_depth(window: int) -> str:
     return f"no valid depth in the {window}x{window} window"
 
 
-def _intrinsics(camera: Mapping[str, float], depth_mm: np.ndarray) -> tuple[float, ...]:
-    """(fx, fy, cx, cy, scale to mm) from ``camera``, checked against the depth map's size."""
+FOCAL_RANGE = (1.0, 1e6)
+"""The focal lengths ``fx``, ``fy`` a camera may have, pixels (a phone: about 3000)."""
+CENTRE_LIMIT = 1e6
+"""The farthest the principal point ``cx``, ``cy`` may lie from the image origin, pixels."""
+
+
+def check_intrinsics(camera: Mapping[str, Any]) -> tuple[float, float, float, float]:
+    """(fx, fy, cx, cy) pixels from ``camera``; ``ValueError`` saying what is wrong when one is
+    missing, not a number, not finite, or out of range (``FOCAL_RANGE``, ``CENTRE_LIMIT``), so
+    no 3D value can overflow."""
     missing = [key for key in ("fx", "fy", "cx", "cy") if key not in camera]
     if missing:
         raise ValueError(f"camera is missing {', '.join(missing)} (needs fx, fy, cx, cy)")
-    fx, fy, cx, cy = (float(camera[key]) for key in ("fx", "fy", "cx", "cy"))
-    if not all(math.isfinite(value) for value in (fx, fy, cx, cy)) or fx <= 0 or fy <= 0:
-        raise ValueError(f"camera intrinsics must be finite with fx, fy > 0, got "
-                         f"fx={fx}, fy={fy}, cx={cx}, cy={cy}")
+    values = []
+    for key in ("fx", "fy", "cx", "cy"):
+        value = camera[key]
+        try:
+            number = float(value) if not isinstance(value, bool) else math.nan
+        except (TypeError, ValueError, OverflowError):
+            number = math.nan
+        if not math.isfinite(number):
+            raise ValueError(f"camera {key} must be a finite number, got {value!r}")
+        values.append(number)
+    fx, fy, cx, cy = values
+    low, high = FOCAL_RANGE
+    for key, focal in (("fx", fx), ("fy", fy)):
+        if not low <= focal <= high:
+            raise ValueError(f"camera {key}={focal:g} is not a focal length in pixels "
+                             f"({low:g} to {high:g})")
+    for key, centre in (("cx", cx), ("cy", cy)):
+        if abs(centre) > CENTRE_LIMIT:
+            raise ValueError(f"camera {key}={centre:g} is not a principal point in pixels "
+                             f"(within {CENTRE_LIMIT:g} of the origin)")
+    return fx, fy, cx, cy
+
+
+def _intrinsics(camera: Mapping[str, float], depth_mm: np.ndarray) -> tuple[float, ...]:
+    """(fx, fy, cx, cy, scale to mm) from ``camera``, checked against the depth map's size."""
+    fx, fy, cx, cy = check_intrinsics(camera)
     height, width = depth_mm.shape
     if "width" in camera or "height" in camera:
         cam_w, cam_h = camera.get("width", width), camera.get("height", height)

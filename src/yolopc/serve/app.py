@@ -10,8 +10,8 @@
 Bad input gets a 4xx with ``{"detail": ...}``, never a traceback. Sizes (413): ``max_bytes``
 caps each uploaded file, read in chunks; the whole body (image, depth map, fields) may be
 ``2 * max_bytes + 64 KiB``, checked by its Content-Length before reading and by counting the
-bytes as they arrive. ``max_pixels`` caps the image, checked from the PNG or JPEG header before
-decoding, and after decoding for any format.
+bytes as they arrive. ``max_pixels`` caps the image, checked from its header before decoding
+(every format: :mod:`yolopc.data.imageio`).
 
 Decoding: a JPEG at least twice the model's input size is decoded at 1/2, 1/4 or 1/8 scale
 (libjpeg's DCT scaling), as ``yolopc predict`` does without ``--save-img``; the answer's boxes,
@@ -34,7 +34,6 @@ import math
 import threading
 from typing import Annotated, Any
 
-import cv2
 import numpy as np
 from fastapi import FastAPI, File, Form, HTTPException, Query, Request, UploadFile
 from fastapi.responses import JSONResponse
@@ -42,14 +41,21 @@ from starlette.datastructures import Headers
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from yolopc import __version__, schema
-from yolopc.data.imageio import ImageReadError, decode_image_at_least, jpeg_size
+from yolopc.data.imageio import (
+    ImageReadError,
+    ImageTooLargeError,
+    decode_image_at_least,
+    decode_unchanged,
+)
 from yolopc.inference.predictor import Backend, Predictor, TorchBackend
-from yolopc.pose.depth import DEPTH_UNIT_SCALE
+from yolopc.pose.depth import DEPTH_UNIT_SCALE, check_intrinsics
 
 LOG = logging.getLogger("yolopc.serve")
 CHUNK = 1 << 20
 FORM_OVERHEAD = 64 * 1024
 CAMERA_KEYS = ("fx", "fy", "cx", "cy")
+QUERY_PARAMETERS = frozenset({"conf", "kpt_conf"})
+"""The query parameters of ``/v1/predict``; any other is answered 422, not ignored."""
 FORMATS = "JPEG, PNG, WebP, BMP or TIFF"
 _SIGNATURES = ((b"\xff\xd8\xff", "jpeg"), (b"\x89PNG\r\n\x1a\n", "png"), (b"BM", "bmp"),
                (b"II*\x00", "tiff"), (b"MM\x00*", "tiff"))
@@ -78,13 +84,6 @@ def _is_complete(data: bytes, kind: str) -> bool:
     return True
 
 
-def _header_size(data: bytes, kind: str) -> tuple[int, int] | None:
-    """(width, height) from a PNG or JPEG header without decoding; None when unknown."""
-    if kind == "png" and data[12:16] == b"IHDR":
-        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
-    return jpeg_size(data) if kind == "jpeg" else None
-
-
 def _check_pixels(what: str, width: int, height: int, max_pixels: int) -> None:
     if width * height > max_pixels:
         raise HTTPException(413, f"{what} is {width}x{height} = {width * height} pixels, over "
@@ -96,26 +95,24 @@ def _decode(data: bytes, what: str, max_pixels: int, side: int | None = None
     """Check the file's format, framing and size, then decode it. An image (``side`` given):
     (h, w, 3) uint8 BGR, a large JPEG at a reduced scale whose long side is still >= ``side``
     (:func:`~yolopc.data.imageio.decode_image_at_least`); a depth map (``side`` None): the
-    stored array, any depth and channels. Returns the array and the file's (width, height)."""
+    stored array, any depth and channels. The size comes from the header and is checked before
+    anything is decoded (:func:`~yolopc.data.imageio.check_size`). Returns the array and the
+    file's (width, height)."""
     kind = _sniff(data)
     if kind is None:
         raise HTTPException(415, f"{what}: not an image in a supported format ({FORMATS})")
     if not _is_complete(data, kind):
         raise HTTPException(400, f"{what}: truncated {kind.upper()} file")
-    size = _header_size(data, kind)
-    if size is not None:
-        _check_pixels(what, *size, max_pixels)
-    decoded = None
     try:
         if side is None:
-            decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-            size = (decoded.shape[1], decoded.shape[0]) if decoded is not None else None
+            decoded = decode_unchanged(data, what, max_pixels)
+            size = (decoded.shape[1], decoded.shape[0])
         else:
-            decoded, size = decode_image_at_least(data, what, side)
-    except (ImageReadError, cv2.error):
-        decoded = None
-    if decoded is None or decoded.size == 0 or size is None:
-        raise HTTPException(400, f"{what}: not a readable {kind.upper()} image")
+            decoded, size = decode_image_at_least(data, what, side, max_pixels)
+    except ImageTooLargeError as error:
+        raise HTTPException(413, str(error)) from None
+    except ImageReadError:
+        raise HTTPException(400, f"{what}: not a readable {kind.upper()} image") from None
     _check_pixels(what, *size, max_pixels)
     return decoded, size
 
@@ -157,8 +154,8 @@ def _camera(fields: dict[str, str | None], text: str | None) -> dict[str, Any] |
     if text is not None:
         try:
             raw = json.loads(text)
-        except ValueError:
-            raise HTTPException(400, "camera: not valid JSON") from None
+        except (ValueError, RecursionError):
+            raise HTTPException(400, "camera: not valid JSON (or nested too deeply)") from None
         if not isinstance(raw, dict):
             raise HTTPException(400, "camera: expected a JSON object with fx, fy, cx, cy")
     elif not given:
@@ -166,9 +163,10 @@ def _camera(fields: dict[str, str | None], text: str | None) -> dict[str, Any] |
     missing = [key for key in CAMERA_KEYS if key not in raw]
     if missing:
         raise HTTPException(400, f"camera lacks {', '.join(missing)} (needs fx, fy, cx, cy)")
-    camera: dict[str, Any] = {key: _number(key, raw[key]) for key in CAMERA_KEYS}
-    if camera["fx"] <= 0 or camera["fy"] <= 0:
-        raise HTTPException(400, "camera fx and fy must be positive")
+    try:
+        camera: dict[str, Any] = dict(zip(CAMERA_KEYS, check_intrinsics(raw)))
+    except ValueError as error:
+        raise HTTPException(400, str(error)) from None
     unit = raw.get("depth_unit", "mm")
     if not isinstance(unit, str) or unit not in DEPTH_UNIT_SCALE:
         raise HTTPException(400, f"camera depth_unit must be one of {', '.join(DEPTH_UNIT_SCALE)}")
@@ -278,6 +276,10 @@ def create_app(backend: Backend, conf: float = 0.25, kpt_conf: float = 0.5, iou:
                 conf: Probability = None, kpt_conf: Probability = None,
                 ) -> dict[str, Any] | JSONResponse:
         """The shoots of one uploaded image (see the module docstring)."""
+        unknown = sorted(set(request.query_params) - QUERY_PARAMETERS)
+        if unknown:
+            raise HTTPException(422, f"unknown query parameter {', '.join(unknown)}; "
+                                     f"/v1/predict takes {', '.join(sorted(QUERY_PARAMETERS))}")
         if image is None:
             if request.headers.get("content-length") == "0":
                 raise HTTPException(400, "empty request body: send the multipart field image")

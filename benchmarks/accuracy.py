@@ -13,7 +13,7 @@ hold-out) for the same epochs, image size and batch, on the CPU:
 Then the best checkpoint of every run predicts the test split (``conf=0.001``, ``iou=0.65``,
 ``max_det=300``, each model's own letterboxing at the training size), its detections are mapped
 to the original pixels, and :class:`yolopc.metrics.Evaluator` scores all of them against the
-split's COCO file, with the dataset's ``eval_oks_sigmas`` (DESIGN.md section 4). The scenes are
+split's COCO file, with the dataset's ``eval_oks_sigmas`` (docs/design.md section 4). The scenes are
 cartoons of tea bushes: the numbers compare the trainers, not what either would reach on photos.
 
     python benchmarks/accuracy.py                      # 300 images, 30 epochs, 320 px (hours)

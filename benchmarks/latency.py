@@ -18,7 +18,7 @@ Rows, for every image size, in one process with the same thread count:
 With ``--weights`` (ours) and ``--peer-weights NAME=PATH`` the models are trained checkpoints;
 without, random weights built from the presets and YAMLs (offline), whose numbers are the fixed
 cost per image only. With ``--data``, every row is also scored on ``--split`` (default test) at
-its image size: box AP50, pose AP50, APK, NME (yolopc's metrics, DESIGN.md section 4; ours
+its image size: box AP50, pose AP50, APK, NME (yolopc's metrics, docs/design.md section 4; ours
 through the very backend timed, Ultralytics' through its predictions on the split's images).
 With ``--rss``, a fresh process per model and runtime loads it and predicts one image, and its
 peak resident memory is reported.

@@ -1,4 +1,4 @@
-"""The fixed tables of DESIGN.md sections 2-4."""
+"""The fixed tables of docs/design.md sections 2-4."""
 
 import pytest
 

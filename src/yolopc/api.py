@@ -83,7 +83,7 @@ class YOLOPC:
             iou: float = 0.65, max_det: int = 300, progress: bool = True,
             depth: str | Path | None = None, camera: str | Path | None = None,
             agnostic: bool = True, fuse_keypoints: float = FUSE_KEYPOINTS) -> dict[str, Any]:
-        """Box and pose metrics on a split of a dataset (DESIGN.md section 4).
+        """Box and pose metrics on a split of a dataset (docs/design.md section 4).
 
         agnostic: NMS across grades, one grade per shoot (False: within each grade);
         fuse_keypoints: above 0, the IoU above which candidates vote on a shoot's keypoints

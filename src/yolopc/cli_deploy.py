@@ -1,7 +1,7 @@
 """The deployment subcommands of ``yolopc``: ``predict``, ``export`` and ``serve``.
 
-``predict --backend onnx`` imports no torch: a robot computer needs only numpy, OpenCV and
-onnxruntime to run an exported model.
+``predict --backend onnx`` imports no torch: a robot computer needs only numpy, OpenCV,
+Pillow (image headers) and onnxruntime to run an exported model.
 """
 
 from __future__ import annotations

@@ -120,7 +120,7 @@ CLASS_COLOURS: dict[str, str] = {"Bud1": "orange", "Bud2": "blue"}
 # --- sigmas ------------------------------------------------------------------
 
 DEFAULT_EVAL_OKS_SIGMAS: tuple[float, ...] = (0.05,) * NUM_KEYPOINTS
-"""Per-slot sigma of the OKS used for judging (DESIGN.md section 4)."""
+"""Per-slot sigma of the OKS used for judging (docs/design.md section 4)."""
 
 DEFAULT_KPT_LOSS_SIGMAS: tuple[float, ...] = (1.0 / 6.0,) * NUM_KEYPOINTS
 """Per-slot sigma of the OKS keypoint *training* loss: wider, so that keypoints learn."""

@@ -1,4 +1,4 @@
-"""Results: the JSON of DESIGN.md section 7 (checked by the shipped JSON Schema), drawing and
+"""Results: the JSON of docs/design.md section 7 (checked by the shipped JSON Schema), drawing and
 Labelme files that ``yolopc convert`` reads back."""
 
 import copy

@@ -1,4 +1,4 @@
-"""``yolopc convert``: a folder of Labelme files -> the dataset layout of DESIGN.md section 6.
+"""``yolopc convert``: a folder of Labelme files -> the dataset layout of docs/design.md section 6.
 
 The conversion reads every file first, splits by source photo, and only then writes, so that
 ``strict=True`` can refuse a dataset with problems without writing anything. A depth map beside

@@ -304,7 +304,7 @@ def dataset_yaml(
     ``path`` is the absolute dataset root, since Ultralytics resolves a relative one against its
     own datasets folder; yolopc falls back to the YAML's folder when that path no longer exists
     (a moved dataset). It deliberately carries no ``kpt_oks_sigmas``: Ultralytics would use
-    those in its training loss, where 0.05 stops keypoints from learning (DESIGN.md section 4).
+    those in its training loss, where 0.05 stops keypoints from learning (docs/design.md section 4).
     """
     return {
         "path": str(Path(root).resolve()),

@@ -1,4 +1,4 @@
-"""Evaluation on a split: inference, post-processing, metrics (DESIGN.md section 4).
+"""Evaluation on a split: inference, post-processing, metrics (docs/design.md section 4).
 
 Predictions are mapped back to the original image pixels and scored against the split's COCO
 file (``annotations/{split}.json``: the same ground truth pycocotools reads, with lighting and

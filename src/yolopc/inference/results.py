@@ -1,6 +1,6 @@
 """What the predictor returns per image: :class:`Results`, with JSON, drawing and Labelme export.
 
-The JSON of one image follows DESIGN.md section 7 and the JSON Schema shipped beside this file
+The JSON of one image follows docs/design.md section 7 and the JSON Schema shipped beside this file
 (``results.schema.json``)::
 
     {"image": "a.jpg", "width": 640, "height": 480, "frame": null,

@@ -1,7 +1,7 @@
 """Check the anchors against the dataset's boxes, and re-fit them when they do not cover them.
 
 Tea shoots are tall and narrow, unlike the people the default anchors were fitted to. Before
-training (DESIGN.md section 5), the boxes are measured at the training image size, as the
+training (docs/design.md section 5), the boxes are measured at the training image size, as the
 loader letterboxes them, and the *best possible recall* (BPR) of the anchors is computed:
 the fraction of boxes that at least one anchor can be assigned to, i.e. whose width and
 height are both within a factor ``anchor_t`` of the anchor's (the rule of

@@ -9,7 +9,7 @@ predictions that learn each target. Over those M_l predictions:
   between predicted and labelled keypoint, ``s`` the target box's area ``w * h`` (both in cells;
   ``d^2 / s`` does not depend on the unit) and ``sigma_k`` the slot's ``kpt_loss_sigmas``, mean
   over the *labelled* slots: those the target's class owns and that carry a visibility > 0.
-  This is COCO's OKS, as in DESIGN.md section 4; YOLOv7-pose's code divides ``d^2`` by
+  This is COCO's OKS, as in docs/design.md section 4; YOLOv7-pose's code divides ``d^2`` by
   ``4 * s * sigma^2`` instead, half the denominator;
 - ``kpt_vis``: BCE of the keypoint confidence logits, towards 1 on labelled slots and 0 on
   owned but unlabelled ones, mean over the *owned* slots. A slot the class does not own
@@ -77,7 +77,7 @@ class PoseCriterion:
         num_classes, num_keypoints: ``nc`` and ``K``; the model's, else 2 and 6.
         box_loss: the box similarity, one of ``iou``, ``giou``, ``diou``, ``ciou``, ``eiou``;
             the model's ``config.box_loss``, else ``ciou``.
-        kpt_loss_sigmas: (K,) per-slot sigma of the OKS loss (DESIGN.md section 4).
+        kpt_loss_sigmas: (K,) per-slot sigma of the OKS loss (docs/design.md section 4).
         anchor_t: the assigner's anchor ratio threshold.
         box_weight, obj_weight, cls_weight, kpt_weight, kpt_vis_weight: gain of each term.
         kpt_l1_weight: gain of the optional L1 keypoint term; 0 (the default) leaves it out.

@@ -1,7 +1,7 @@
 """Evaluation of tea shoot detection and pose: COCO-style box and pose AP, P/R, APK, NME.
 
 Our own COCO evaluation in numpy (it agrees with pycocotools), because the lighting and
-occlusion breakdowns, APK and NME need the matching itself. Definitions: DESIGN.md section 4.
+occlusion breakdowns, APK and NME need the matching itself. Definitions: docs/design.md section 4.
 
     evaluator = Evaluator(sigmas=dataset.eval_oks_sigmas)
     for shoots, predictions, image_id, lighting in images:

@@ -1,6 +1,6 @@
 """Evaluation of a dataset: the :class:`Evaluator`, its lighting and occlusion breakdowns, tables.
 
-The breakdowns follow DESIGN.md section 4 (paper sections 3.4 and 3.5):
+The breakdowns follow docs/design.md section 4 (paper sections 3.4 and 3.5):
 
 - lighting, per image: a bin keeps only its own images, as if the others were not there;
 - occlusion, per ground truth: a level keeps every image, and ground truths of other levels are
@@ -55,7 +55,7 @@ class _Image:
 
 
 class Evaluator:
-    """Accumulates images, then computes every metric of DESIGN.md section 4.
+    """Accumulates images, then computes every metric of docs/design.md section 4.
 
     ``sigmas``: the six per-slot OKS sigmas (``eval_oks_sigmas``). ``max_detections``: kept per
     image and class, highest scores first. ``breakdowns``: also compute the ``lighting`` and

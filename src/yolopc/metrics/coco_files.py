@@ -1,6 +1,6 @@
 """COCO files in and out of the evaluator.
 
-- Ground truth: ``annotations/{split}.json`` as a converted dataset holds it (DESIGN.md
+- Ground truth: ``annotations/{split}.json`` as a converted dataset holds it (docs/design.md
   section 6): categories as ``formats.coco_categories`` (ids 1 and 2, six keypoint slots each),
   images with a ``lighting`` bin, annotations with ``occlusion`` (a fraction, or null).
 - Results: the standard COCO results format, a JSON list of

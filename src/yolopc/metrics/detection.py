@@ -44,7 +44,7 @@ RECALL_THRESHOLDS = np.linspace(0.0, 1.0, 101)
 CONFIDENCE_GRID = np.linspace(0.0, 1.0, 1000)
 """Confidences at which precision, recall and F1 are read (as Ultralytics' ``ap_per_class``)."""
 MAX_DETECTIONS = 300
-"""Detections kept per image and class, highest scores first (DESIGN.md section 4)."""
+"""Detections kept per image and class, highest scores first (docs/design.md section 4)."""
 OWNED = np.asarray(schema.CLASS_KEYPOINT_MASK, bool)
 """(classes, 6) the keypoint slots each class owns."""
 

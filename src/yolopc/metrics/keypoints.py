@@ -6,7 +6,7 @@ Shapes and units:
 - predicted keypoints ``pred_xy``: (D, 6, 2) pixels (a confidence column, if any, is dropped
   by the caller: no keypoint metric reads it)
 - ground-truth keypoints ``gt_keypoints``: (G, 6, 3) ``(x, y, visibility)`` pixels
-- ground-truth boxes ``gt_boxes``: (G, 4) xyxy pixels; ``area = w * h`` (DESIGN.md section 4)
+- ground-truth boxes ``gt_boxes``: (G, 4) xyxy pixels; ``area = w * h`` (docs/design.md section 4)
 - ``owned``: (6,) or (G, 6) bool, the slots the ground truth's class owns
   (``schema.CLASS_KEYPOINT_MASK``)
 

@@ -1,4 +1,5 @@
-"""Shoots in 3D: keypoints back-projected with a depth map and pinhole intrinsics (DESIGN.md 3).
+"""Shoots in 3D: keypoints back-projected with a depth map and pinhole intrinsics (docs/design.md
+section 3).
 
 Pixel convention (the same as ``yolopc.data.synth``): pixel (col, row) covers
 ``[col, col + 1) x [row, row + 1)``, so a keypoint at (u, v) reads the depth pixel

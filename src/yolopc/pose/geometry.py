@@ -1,4 +1,5 @@
-"""Pose of one shoot in the image: its pose lines' lengths and its angles (DESIGN.md section 3).
+"""Pose of one shoot in the image: its pose lines' lengths and its angles (docs/design.md
+section 3).
 
 Image coordinates throughout: x to the right, y down, pixels. Keypoints arrive as a (6, 3)
 array of ``x, y, confidence`` in ``schema.KEYPOINT_NAMES`` order; the slots a class does not own

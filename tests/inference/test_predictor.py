@@ -197,3 +197,28 @@ def test_large_jpegs_decode_at_a_reduced_scale_and_results_stay_in_file_pixels(t
             result.keypoints[0, schema.KEYPOINT_INDEX["picking_point"], :2],
             [(x1 + x2) / 2, y2], atol=8 + 1e-6)
         assert result.to_dict()["shoots"][0]["picking_point_3d_mm"][2] == pytest.approx(500)
+
+
+def test_dtype_auto_is_not_swayed_by_a_busy_spell(monkeypatch):
+    """bf16 is only 5% faster here, so fp32 must stay, even when the machine is five times
+    slower during the first runs (the old sequential timing then took fp32 for the slow one)."""
+    import time
+
+    from yolopc.inference.predictor import TorchBackend
+    from yolopc.models.yolo_pose import YOLOPose, preset
+
+    clock, calls = [0.0], []
+
+    def fake_forward(self, images):
+        load = 5.0 if 1 <= len(calls) <= 3 else 1.0
+        calls.append(self.dtype)
+        clock[0] += {"fp32": 10.0, "bf16": 9.5}[self.dtype] * load / 1000
+        return np.zeros((len(images), 0, 25), np.float32)
+
+    monkeypatch.setattr(time, "perf_counter", lambda: clock[0])
+    monkeypatch.setattr(TorchBackend, "native_half", lambda self: "bf16")
+    monkeypatch.setattr(TorchBackend, "__call__", fake_forward)
+    backend = TorchBackend(YOLOPose(preset("yolo-pc-n")), 64, dtype="auto")
+    assert backend.dtype == "fp32"
+    assert backend.dtype_timings == pytest.approx({"fp32": 10.0, "bf16": 9.5})
+    assert calls.count("fp32") == calls.count("bf16") >= 5

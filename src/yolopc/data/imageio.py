@@ -3,8 +3,8 @@
 Every decode first reads the size the file's header declares and refuses an image over
 ``MAX_PIXELS`` before any pixel is decoded: a 1 KB file can declare 20000 x 20000 pixels (a
 run-length BMP, a PNG of one colour, a forged JPEG header), and decoding it would take gigabytes.
-JPEG and PNG headers are read here; every other format through Pillow's header parsers, which
-read no pixel data. A format whose size cannot be read that way is refused as unreadable.
+JPEG, PNG and BMP headers are read here; every other format through Pillow's header parsers,
+which read no pixel data. A format whose size cannot be read that way is refused as unreadable.
 """
 
 from __future__ import annotations
@@ -60,6 +60,8 @@ def _declared(data: bytes) -> tuple[tuple[int, int] | None, int | None]:
         return None, int(found.group(1)) if found else 2 * Image.MAX_IMAGE_PIXELS + 1
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError, EOFError, RecursionError):
         return None, None
+    except Exception:  # e.g. a library that patched Image.open (Ultralytics does) failing
+        return None, None
 
 
 def check_size(data: bytes, source: str, max_pixels: int = MAX_PIXELS) -> tuple[int, int]:
@@ -71,7 +73,7 @@ def check_size(data: bytes, source: str, max_pixels: int = MAX_PIXELS) -> tuple[
     elif pixels is None:
         raise ImageReadError(f"{source}: not a readable image (or a format whose size cannot be "
                              "read before decoding; save it as JPEG or PNG)")
-    if pixels > max_pixels:
+    if pixels > max_pixels or size is None:  # None: over Pillow's own limit, whatever ours
         shown = f"{size[0]}x{size[1]} = {pixels}" if size is not None else f"{pixels}"
         raise ImageTooLargeError(f"{source}: the image declares {shown} pixels, over the limit "
                                  f"of {max_pixels}; it was not decoded")

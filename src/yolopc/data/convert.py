@@ -102,15 +102,19 @@ def _relative(path: Path, root: Path) -> str:
     return path.relative_to(root).as_posix() if path.is_relative_to(root) else str(path)
 
 
+def flat_stem(name: str) -> str:
+    """``day1/IMG_1.json`` -> ``day1__IMG_1``."""
+    return Path(name).with_suffix("").as_posix().replace("/", "__")
+
+
 def output_stems(names: list[str]) -> list[str]:
     """Flat, unique output stems of source JSON names (relative paths), in the same order.
 
-    ``day1/IMG_1.json`` -> ``day1__IMG_1``. Two sources that flatten to one stem (``a/x.json``
-    and ``a__x.json``), or to stems that differ only in case (one file on Windows and macOS),
-    keep it in sorted order of their names for the first and get ``~2``, ``~3``... after it
-    for the others.
+    ``day1/IMG_1.json`` -> ``day1__IMG_1`` (:func:`flat_stem`). When sources flatten to one
+    stem (``a/x.json`` and ``a__x.json``), or to stems that differ only in case (one file on
+    Windows and macOS), the first in name order keeps it and the others get ``~2``, ``~3``...
     """
-    flat = [Path(name).with_suffix("").as_posix().replace("/", "__") for name in names]
+    flat = [flat_stem(name) for name in names]
     taken = {stem.casefold() for stem in flat}
     seen: set[str] = set()
     stems = [""] * len(names)
@@ -301,7 +305,7 @@ def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
 
     stems = output_stems([parsed.name for parsed in parsed_files])
     for parsed, stem in zip(parsed_files, stems):
-        if stem != Path(parsed.name).with_suffix("").as_posix().replace("/", "__"):
+        if stem != flat_stem(parsed.name):
             problems.append(Problem(parsed.name, "file", RENAMED_OUTPUT,
                                     f"another file flattens to the same output name; written as "
                                     f"{stem}", "kept"))

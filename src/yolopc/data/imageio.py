@@ -85,6 +85,11 @@ def decode_image(data: bytes, source: str, max_pixels: int = MAX_PIXELS) -> np.n
     :class:`ImageReadError` naming ``source`` (:class:`ImageTooLargeError` over ``max_pixels``,
     checked from the header before decoding)."""
     check_size(data, source, max_pixels)
+    return _decode_colour(data, source)
+
+
+def _decode_colour(data: bytes, source: str) -> np.ndarray:
+    """:func:`decode_image` after its size check."""
     image = _imdecode(data, cv2.IMREAD_COLOR)
     if image is None:
         raise ImageReadError(f"{source}: not a readable image")
@@ -131,15 +136,12 @@ def read_depth_map(path: Path, max_pixels: int = MAX_PIXELS) -> np.ndarray:
     if path.suffix.lower() == ".npy":
         try:
             mapped = np.load(path, mmap_mode="r", allow_pickle=False)
-            if mapped.ndim == 2 and mapped.size > max_pixels:
-                raise ImageTooLargeError(f"{path}: the depth map declares {mapped.shape[1]}x"
-                                         f"{mapped.shape[0]} pixels, over the limit of "
-                                         f"{max_pixels}")
-            depth = np.array(mapped)
-        except ImageTooLargeError:
-            raise
         except (OSError, ValueError, EOFError) as error:
             raise ImageReadError(f"{path}: not a readable .npy depth map ({error})") from None
+        if mapped.ndim == 2 and mapped.size > max_pixels:
+            raise ImageTooLargeError(f"{path}: the depth map declares {mapped.shape[1]}x"
+                                     f"{mapped.shape[0]} pixels, over the limit of {max_pixels}")
+        depth = np.array(mapped)
     else:
         depth = decode_unchanged(_read_bytes(path), str(path), max_pixels)
     if depth.ndim != 2:
@@ -201,7 +203,7 @@ def decode_image_at_least(data: bytes, source: str, side: int, max_pixels: int =
                 if (image.shape[1], image.shape[0]) != stored:  # turned by its EXIF tag
                     size = (size[1], size[0])
                 return image, size
-    image = decode_image(data, source, max_pixels)
+    image = _decode_colour(data, source)  # its size was checked above
     return image, (image.shape[1], image.shape[0])
 
 

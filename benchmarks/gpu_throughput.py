@@ -13,7 +13,7 @@ does not depend on them, up to NMS over a few more or fewer boxes).
     python benchmarks/gpu_throughput.py --device cpu --dtype fp32 --images 5   # a dry run
 
 Photos: ``--source`` (a folder of JPEGs), else ``--images`` synthetic 1280 x 960 scenes written
-to a temporary folder. Prints a table and writes ``benchmarks/results/gpu_throughput.json``.
+to a temporary folder. Prints a table and writes ``docs/results/gpu_throughput.json``.
 """
 
 from __future__ import annotations
@@ -30,7 +30,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-RESULTS = Path(__file__).resolve().parent / "results"
+from helpers import RESULTS
+
 PAPER_IMAGES_PER_S = 30.3
 """The full YOLO-PC at 640 px on an RTX 4060 (the paper's deployment figure)."""
 

@@ -8,7 +8,7 @@ scale is right; below 1: the prediction hedges toward the centre), and its error
 
     python benchmarks/keypoint_layout.py --weights best.pt --data dataset.yaml [--split test]
 
-Prints two tables and writes ``--out`` (default ``benchmarks/results/keypoint_layout.json``).
+Prints two tables and writes ``--out`` (default ``docs/results/keypoint_layout.json``).
 """
 
 from __future__ import annotations
@@ -20,13 +20,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from helpers import RESULTS
 from yolopc import schema
 from yolopc.api import YOLOPC
 from yolopc.data.dataset import TeaShootDataset, build_dataloader
 from yolopc.engine.evaluate import coco_ground_truth, predict_batches
 from yolopc.metrics.matching import box_iou
 
-RESULTS = Path(__file__).resolve().parent / "results"
 NEAR_CENTRE_PX = 3.0
 """Keypoints closer than this to the box centre are left out (their ratio means nothing)."""
 
@@ -48,8 +48,8 @@ def matched_keypoints(weights: Path, data: Path, split: str, conf: float,
             shoots = truth[Path(path).name].shoots
             if len(found) == 0 or len(shoots.classes) == 0:
                 continue
-            iou = box_iou(found.boxes.numpy().astype(np.float64), shoots.boxes)
-            same_grade = found.classes.numpy()[:, None] == shoots.classes[None, :]
+            iou = box_iou(found.boxes, shoots.boxes)
+            same_grade = found.classes[:, None] == shoots.classes[None, :]
             iou = np.where(same_grade, iou, 0.0)
             for g, (box, keypoints) in enumerate(zip(shoots.boxes, shoots.keypoints)):
                 best = int(iou[:, g].argmax())
@@ -57,7 +57,7 @@ def matched_keypoints(weights: Path, data: Path, split: str, conf: float,
                     continue
                 centre = (box[:2] + box[2:]) / 2
                 size = float(np.sqrt((box[2] - box[0]) * (box[3] - box[1])))
-                predicted = found.keypoints[best, :, :2].numpy()
+                predicted = found.keypoints[best, :, :2]
                 owned = schema.CLASS_KEYPOINT_MASK[int(shoots.classes[g])]
                 for slot in range(schema.NUM_KEYPOINTS):
                     if not owned[slot] or keypoints[slot, 2] <= 0:

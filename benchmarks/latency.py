@@ -30,7 +30,7 @@ in turns; each run reads the file from disk again (the page cache keeps it warm)
     python benchmarks/latency.py --weights best.pt --data DATA \\
         --peer-weights yolov8n-pose=v8n.pt yolo26n-pose=26n.pt --rss
 
-Prints a table and writes ``benchmarks/results/latency.json``.
+Prints a table and writes ``docs/results/latency.json``.
 """
 
 from __future__ import annotations
@@ -52,9 +52,9 @@ from typing import Any
 
 import cv2
 
-from peers import offline_ultralytics, score_split, ultralytics_predictions
+from helpers import RESULTS
+from helpers.peers import offline_ultralytics, score_split, ultralytics_predictions
 
-RESULTS = Path(__file__).resolve().parent / "results"
 PEERS = ("yolov8n-pose", "yolo26n-pose")
 OURS = "yolo-pc-n"
 METRICS = ("box_AP50", "pose_AP50", "APK", "NME")

@@ -41,7 +41,7 @@ box over that of the true ones; 0 is one mean layout for every shoot).
 their budget. ``--append`` keeps the runs of an earlier call in the JSON (same data and
 settings) and replaces those with the same label, so a ladder can grow one run at a time.
 
-Prints a table, writes ``--out`` (default ``benchmarks/results/learning.json``) and
+Prints a table, writes ``--out`` (default ``docs/results/learning.json``) and
 ``learning_curves.png`` beside it: each metric against the epoch and against seconds, one line
 per model.
 """
@@ -63,20 +63,21 @@ from typing import Any
 import numpy as np
 import torch
 
-from peers import is_peer, offline_ultralytics, ultralytics_predictions
+from helpers import RESULTS, WORK
+from helpers.peers import is_peer, offline_ultralytics, ultralytics_predictions
 from yolopc.config import TrainConfig, parse_overrides
 from yolopc.data.augment import augment_dataset, format_augment_report
 from yolopc.data.convert import ConvertOptions, convert_labelme
 from yolopc.data.formats import load_dataset_yaml
 from yolopc.data.synth import synthesize
-from yolopc.engine.fit import fit, metric_columns
-from yolopc.metrics import Evaluator, Predictions, load_coco_ground_truth
+from yolopc.engine.fit import fit
+from yolopc.engine.run_log import metric_columns
+from yolopc.metrics import Detections, Evaluator, load_coco_ground_truth
 from yolopc.metrics.coco_files import coco_results
 from yolopc.models.checkpoint import checkpoint_dict, save_checkpoint
 from yolopc.models.yolo_pose import ModelConfig, YOLOPose
 from yolopc.models.yolo_pose import preset as yolo_preset
 
-RESULTS = Path(__file__).resolve().parent / "results"
 CONF, IOU, MAX_DET = 0.001, 0.65, 300
 CURVES = ("box_AP50", "pose_AP50", "APK", "NME", "kpt_spread_ratio", "picking_point_px/median")
 DETAIL_PREFIXES = ("nme_per_keypoint/", "picking_point_px/", "picking_point_mm/", "kpt_")
@@ -118,19 +119,19 @@ def split_ground_truth(data: Path, split: str) -> dict[str, Any]:
             for image in load_coco_ground_truth(info.coco_path(split)).values()}
 
 
-def score(predictions: dict[str, Predictions], truth: dict[str, Any],
+def score(predictions: dict[str, Detections], truth: dict[str, Any],
           sigmas: tuple[float, ...]) -> dict[str, Any]:
     """yolopc's metrics of ``predictions`` (file name -> detections) against ``truth``."""
     evaluator = Evaluator(sigmas=sigmas, max_detections=MAX_DET)
     for name, image in truth.items():
-        evaluator.update(image.shoots, predictions.get(name, Predictions()), image_id=name,
+        evaluator.update(image.shoots, predictions.get(name, Detections()), image_id=name,
                          lighting=image.lighting)
     return evaluator.compute()
 
 
 def epoch_record(columns: dict[str, Any]) -> dict[str, float | None]:
     """The per-epoch values the harness keeps, from flat metric columns (results.csv's, or
-    :func:`~yolopc.engine.fit.metric_columns` of the metrics): ``CURVES`` and every column
+    :func:`~yolopc.engine.run_log.metric_columns` of the metrics): ``CURVES`` and every column
     under ``DETAIL_PREFIXES``."""
     keys = list(CURVES) + [k for k in columns if k.startswith(DETAIL_PREFIXES)
                            and k not in CURVES]
@@ -508,7 +509,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=0, help="loader workers, every trainer")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--work", type=Path, default=RESULTS / "learning")
+    parser.add_argument("--work", type=Path, default=WORK / "learning")
     parser.add_argument("--out", type=Path, default=RESULTS / "learning.json")
     parser.add_argument("--append", action="store_true",
                         help="keep the runs already in --out (same data and settings)")

@@ -12,6 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
+from helpers import RESULTS
 from yolopc.models.summary import model_info
 from yolopc.models.yolo_pose import YOLOPose, preset, preset_names
 
@@ -22,7 +23,6 @@ TABLE_3 = {
     "ghost-ela-dsconv": (64.94, 115.2),
     "yolo-pc": (64.94, 115.2),
 }
-RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def main() -> None:

@@ -10,7 +10,7 @@ grades and the precision and recall at the best F1.
     python benchmarks/postprocess.py --weights runs/train/exp/weights/best.pt \\
         --data datasets/tea/dataset.yaml [--split test] [--depth DIR] [--rows 0 1 3]
 
-Prints a table and writes ``--out`` (default ``benchmarks/results/postprocess.json``).
+Prints a table and writes ``--out`` (default ``docs/results/postprocess.json``).
 """
 
 from __future__ import annotations
@@ -22,13 +22,14 @@ from typing import Any
 
 import torch
 
+from helpers import RESULTS
 from yolopc.api import YOLOPC
 from yolopc.data.dataset import TeaShootDataset, build_dataloader
+from yolopc.data.depth_maps import read_camera
 from yolopc.engine.evaluate import DepthMaps, evaluate_backend, split_depth_maps
-from yolopc.inference.predictor import TorchBackend, read_camera
+from yolopc.inference.predictor import TorchBackend
 from yolopc.inference.tta import FlipAugmented
 
-RESULTS = Path(__file__).resolve().parent / "results"
 ROWS = [  # label, NMS across grades, fuse_keypoints IoU, test-time flip
     ("NMS within each grade", False, 0.0, False),
     ("NMS across grades", True, 0.0, False),

@@ -9,7 +9,7 @@ layout changes ORT inserts have no part).
 
     python benchmarks/profile_onnx.py best.onnx best.int8.onnx --imgsz 320
 
-Prints a table per model and writes ``benchmarks/results/profile_onnx.json``.
+Prints a table per model and writes ``docs/results/profile_onnx.json``.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-RESULTS = Path(__file__).resolve().parent / "results"
+from helpers import RESULTS
 
 
 def network_part(node_name: str) -> str:

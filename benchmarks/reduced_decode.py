@@ -9,7 +9,7 @@ the reading of one photo (decode and letterbox) is timed both ways.
 
     python benchmarks/reduced_decode.py --weights best.onnx --data DATA --split test
 
-Prints a table and writes ``benchmarks/results/reduced_decode.json``.
+Prints a table and writes ``docs/results/reduced_decode.json``.
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from peers import score_split
+from helpers import RESULTS
+from helpers.peers import score_split
 
-RESULTS = Path(__file__).resolve().parent / "results"
 METRICS = ("box_AP50", "box_AP50_95", "pose_AP50", "APK", "NME")
 
 
@@ -56,8 +56,8 @@ def main() -> None:
     args = parser.parse_args()
 
     from yolopc.data.formats import load_dataset_yaml
+    from yolopc.detections import Detections
     from yolopc.inference.predictor import Predictor, load_backend
-    from yolopc.metrics import Predictions
 
     backend = load_backend(args.weights, threads=args.threads)
     images = sorted(p for p in load_dataset_yaml(args.data).image_dir(args.split).iterdir()
@@ -69,7 +69,7 @@ def main() -> None:
         predictor = Predictor(backend, conf=0.001, max_det=300, batch=1, keep_images=keep)
         predictions = {}
         for result in predictor(images):
-            predictions[Path(result.image).name] = Predictions(
+            predictions[Path(result.image).name] = Detections(
                 classes=np.asarray(result.classes, np.int64),
                 scores=np.asarray(result.scores, np.float64),
                 boxes=np.asarray(result.boxes, np.float64),

@@ -25,11 +25,11 @@ from pathlib import Path
 
 import torch
 
-from peers import PEERS, own_peak_rss_mib, peer_model
+from helpers import RESULTS
+from helpers.peers import PEERS, own_peak_rss_mib, peer_model
 
 OURS = ("yolo-pc-n", "yolo-pc-s", "yolo-pc")
 MODES = ("fp32", "fused", "fused+channels_last", "bf16")
-RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def build(name: str) -> torch.nn.Module:

@@ -5,7 +5,7 @@ optimiser step, on the same batch for every model: ``--batch`` images of ``--img
 by our loader from a small synthetic dataset, with our default training augmentation (mosaic
 on). yolopc presets use :class:`~yolopc.losses.criterion.PoseCriterion` with the default
 ``TrainConfig`` gains; Ultralytics models (built from their YAML with 2 classes and 6 keypoints,
-see ``benchmarks/peers.py``) use their own loss through ``model.loss(batch)``, with the same
+see ``benchmarks/helpers/peers.py``) use their own loss through ``model.loss(batch)``, with the same
 targets in their batch format and their default hyperparameters. Every model gets the same
 optimiser, SGD with Nesterov momentum (lr 0.01, momentum 0.937); EMA updates and gradient
 accumulation are left out, as is data loading. The models take turns step by step (so that
@@ -16,7 +16,7 @@ resident set size (``VmHWM``) after loading the batch and running ``--memory-ste
     python benchmarks/train_speed.py                  # yolo-pc-n, yolov8n-pose, yolo26n-pose
     python benchmarks/train_speed.py --models yolo-pc-n --peers yolov8n-pose --steps 5
 
-Prints a table and writes ``benchmarks/results/train_speed.json``.
+Prints a table and writes ``docs/results/train_speed.json``.
 """
 
 from __future__ import annotations
@@ -37,18 +37,17 @@ from typing import Any
 
 import torch
 
-from peers import is_peer, own_peak_rss_mib, peer_model
+from helpers import RESULTS
+from helpers.peers import is_peer, own_peak_rss_mib, peer_model
 from yolopc.config import TrainConfig
 from yolopc.data.convert import ConvertOptions, convert_labelme
 from yolopc.data.dataset import TeaShootDataset, build_dataloader
 from yolopc.data.synth import synthesize
-from yolopc.engine.fit import augment_config
-from yolopc.losses.criterion import PoseCriterion
+from yolopc.losses.criterion import training_criterion
 from yolopc.models.yolo_pose import YOLOPose, preset
 
 OURS = ("yolo-pc-n",)
 PEERS = ("yolov8n-pose", "yolo26n-pose")
-RESULTS = Path(__file__).resolve().parent / "results"
 CLIP_NORM = 10.0
 
 Step = Callable[[], dict[str, float]]
@@ -64,7 +63,7 @@ def make_dataset(folder: Path, images: int, seed: int) -> Path:
 
 def training_batch(data: Path, imgsz: int, batch: int, seed: int) -> dict[str, Any]:
     """The first batch our training loader gives, with the default augmentation (mosaic on)."""
-    dataset = TeaShootDataset(data, "train", imgsz, augment_config(TrainConfig()), seed=seed)
+    dataset = TeaShootDataset(data, "train", imgsz, TrainConfig().augment, seed=seed)
     loader = build_dataloader(dataset, batch, shuffle=True, workers=0, seed=seed, drop_last=True)
     return next(iter(loader))
 
@@ -110,12 +109,7 @@ def training_step(name: str, batch: dict[str, Any]) -> tuple[torch.nn.Module, St
         model = YOLOPose(preset(name)).train().to(memory_format=torch.channels_last)
         images = batch["images"].contiguous(memory_format=torch.channels_last)
         config = TrainConfig()
-        criterion = PoseCriterion(
-            model, box_loss=model.config.box_loss, kpt_loss_sigmas=config.kpt_loss_sigmas,
-            anchor_t=config.anchor_t, box_weight=config.box_weight,
-            obj_weight=config.obj_weight, cls_weight=config.cls_weight,
-            kpt_weight=config.kpt_weight, kpt_vis_weight=config.kpt_vis_weight,
-            kpt_l1_weight=config.kpt_l1_weight)
+        criterion = training_criterion(model, config.loss, config.imgsz)
 
         def loss_of() -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
             return criterion(model(images), batch)

@@ -10,7 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from yolopc.inference.nms import FUSE_KEYPOINTS
+from yolopc import schema
+from yolopc.inference.postprocess import FUSE_KEYPOINTS
 from yolopc.models.checkpoint import (
     checkpoint_dict,
     load_checkpoint,
@@ -87,7 +88,7 @@ class YOLOPC:
 
         agnostic: NMS across grades, one grade per shoot (False: within each grade);
         fuse_keypoints: above 0, the IoU above which candidates vote on a shoot's keypoints
-        (:func:`~yolopc.inference.postprocess.postprocess`).
+        (:func:`~yolopc.inference.postprocess.postprocess_image`).
 
         depth, camera: the folder of the split's depth maps and the camera file, for the
         picking point's error in mm (default: the dataset's ``depth/{split}/`` and
@@ -95,12 +96,12 @@ class YOLOPC:
         :func:`~yolopc.engine.evaluate.split_depth_maps`).
         """
         from yolopc.data.dataset import TeaShootDataset, build_dataloader
+        from yolopc.device import select_device
         from yolopc.engine.evaluate import evaluate, split_depth_maps
-        from yolopc.engine.fit import select_device
 
         imgsz = imgsz or self.imgsz
-        if imgsz % 64:
-            raise ValueError(f"imgsz {imgsz}: must be a multiple of 64 (the largest stride)")
+        if schema.imgsz_problem(imgsz):
+            raise ValueError(schema.imgsz_problem(imgsz))
         dataset = TeaShootDataset(data, split, imgsz)
         depth_maps = split_depth_maps(dataset.info, split, depth, camera)
         loader = build_dataloader(dataset, batch, workers=workers)
@@ -133,11 +134,12 @@ class YOLOPC:
         """
         import numpy as np
 
-        from yolopc.inference.predictor import Predictor, TorchBackend, read_camera
+        from yolopc.data.depth_maps import read_camera
+        from yolopc.inference.predictor import Predictor, TorchBackend
 
         imgsz = imgsz or self.imgsz
-        if imgsz % 64:
-            raise ValueError(f"imgsz {imgsz}: must be a multiple of 64 (the largest stride)")
+        if schema.imgsz_problem(imgsz):
+            raise ValueError(schema.imgsz_problem(imgsz))
         if camera is not None and not isinstance(camera, dict):
             camera = read_camera(camera)
         key = (id(self.model), imgsz, device, dtype)

@@ -20,6 +20,7 @@ from yolopc.cli_deploy import (
     positive,
     whole,
 )
+from yolopc.demo_options import DemoOptions
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -374,24 +375,28 @@ def run_info(args: argparse.Namespace) -> int:
 def add_demo(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the whole pipeline on synthetic scenes: data, training, "
                        "evaluation, prediction")
-    # the defaults of yolopc.demo.DemoOptions (not imported here: it imports torch)
-    p.add_argument("--out", type=Path, default=Path("demo"), help="working folder (default demo)")
-    p.add_argument("--minutes", type=float, default=5.0, help="training budget (default 5)")
-    p.add_argument("--images", type=positive, default=240,
-                   help="synthetic photos (default 240; 12.5%% of them are the test split)")
-    p.add_argument("--size", type=_size, default=(640, 480), help="WxH (default 640x480)")
-    p.add_argument("--imgsz", type=input_size, default=320, help="network input (default 320)")
-    p.add_argument("--batch", type=positive, default=8,
-                   help="batch, not accumulated (default 8: twice the steps of 16 in the budget)")
-    p.add_argument("--difficulty", choices=("easy", "normal", "hard"), default="normal")
-    p.add_argument("--workers", type=int, default=-1,
+    d = DemoOptions()
+    p.add_argument("--out", type=Path, default=d.out, help=f"working folder (default {d.out})")
+    p.add_argument("--minutes", type=float, default=d.minutes,
+                   help=f"training budget (default {d.minutes:g})")
+    p.add_argument("--images", type=positive, default=d.images,
+                   help=f"synthetic photos (default {d.images}; 12.5%% of them are the test "
+                   "split)")
+    p.add_argument("--size", type=_size, default=d.size,
+                   help=f"WxH (default {d.size[0]}x{d.size[1]})")
+    p.add_argument("--imgsz", type=input_size, default=d.imgsz,
+                   help=f"network input (default {d.imgsz})")
+    p.add_argument("--batch", type=positive, default=d.batch,
+                   help=f"batch, not accumulated (default {d.batch}: twice the steps of 16 in "
+                   "the budget)")
+    p.add_argument("--difficulty", choices=("easy", "normal", "hard"), default=d.difficulty)
+    p.add_argument("--workers", type=int, default=d.workers,
                    help="loader processes (default -1: none on 2 or fewer cores, else half)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=d.seed)
     p.set_defaults(func=run_demo)
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    from yolopc.demo import DemoOptions
     from yolopc.demo import run_demo as demo
 
     demo(DemoOptions(out=args.out, minutes=args.minutes, images=args.images, size=args.size,

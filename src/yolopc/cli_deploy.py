@@ -42,9 +42,12 @@ def whole(low: int, high: int | None = None):
 
 def input_size(text: str) -> int:
     """A network input side: a positive multiple of 64 pixels."""
-    value = whole(64)(text)
-    if value % 64:
-        raise argparse.ArgumentTypeError(f"{value} is not a multiple of 64 (e.g. 320 or 640)")
+    from yolopc import schema
+
+    value = whole(schema.INPUT_MULTIPLE)(text)
+    if schema.imgsz_problem(value):
+        raise argparse.ArgumentTypeError(f"{value} is not a multiple of {schema.INPUT_MULTIPLE} "
+                                         "(e.g. 320 or 640)")
     return value
 
 
@@ -86,7 +89,7 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
 
 def add_nms_options(p: argparse.ArgumentParser) -> None:
     """``--per-class-nms``, ``--fuse-keypoints`` and ``--tta``, shared by predict and val."""
-    from yolopc.inference.nms import FUSE_KEYPOINTS
+    from yolopc.inference.postprocess import FUSE_KEYPOINTS
 
     p.add_argument("--per-class-nms", dest="agnostic", action="store_false",
                    help="NMS within each grade, as YOLOv7 (default: across grades, so a shoot "
@@ -110,12 +113,8 @@ def _add_dtype(p: argparse.ArgumentParser) -> None:
 
 def run_predict(args: argparse.Namespace) -> int:
     from yolopc.config import numbered_folder
-    from yolopc.inference.predictor import (
-        Predictor,
-        load_backend,
-        read_camera,
-        set_input_size,
-    )
+    from yolopc.data.depth_maps import read_camera
+    from yolopc.inference.predictor import Predictor, load_backend, set_input_size
     from yolopc.inference.sources import count_frames, expand_sources
     from yolopc.inference.writer import PredictionWriter
     from yolopc.progress import progress_bar

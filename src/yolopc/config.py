@@ -7,13 +7,15 @@ repeated or resumed exactly.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from yolopc import schema
+from yolopc.data.transforms import AugmentConfig
+from yolopc.losses.config import LOSS_FIELDS, YOLOV7_LOSS, LossConfig
 
 
 @dataclass
@@ -40,8 +42,8 @@ class TrainConfig:
     every epoch the epoch count is set to the one whose end comes nearest the limit at the mean
     epoch time so far (never above ``epochs``), so the learning-rate schedule still runs to its
     end."""
-    # optimisation (yolopc.engine.optim): optimizer is auto, SGD or AdamW. The defaults are
-    # the winners of the learning harness (docs/learning.md); recipe=yolov7 restores YOLOv7's.
+    # optimisation (yolopc.engine.optim): optimizer is auto, SGD or AdamW; recipe=yolov7
+    # restores YOLOv7-pose's recipe (RECIPES).
     optimizer: str = "auto"
     lr0: float = 0.01
     lrf: float = 0.01
@@ -62,46 +64,39 @@ class TrainConfig:
     recomputed before each evaluation and save; 0 keeps the running averages."""
     bf16: bool = False
     amp: bool = True
-    # loss
-    box_weight: float = 0.5
-    """Gain of the box loss (YOLOv7-pose: 0.05; measured for ``yolo-pc-n``: 0.5 lifted test
-    box AP50 from 0.49 to 0.62 on the ladder's set, docs/learning.md R14)."""
-    obj_weight: float = 0.7
-    cls_weight: float = 0.3
-    kpt_weight: float = 0.10
-    kpt_vis_weight: float = 0.3
-    kpt_l1_weight: float = 1.0
-    kpt_loss_sigmas: tuple[float, ...] = schema.DEFAULT_KPT_LOSS_SIGMAS
+    # loss (yolopc.losses.config.LossConfig: its defaults, its meanings)
+    box_weight: float = LossConfig.box_weight
+    obj_weight: float = LossConfig.obj_weight
+    cls_weight: float = LossConfig.cls_weight
+    kpt_weight: float = LossConfig.kpt_weight
+    kpt_vis_weight: float = LossConfig.kpt_vis_weight
+    kpt_l1_weight: float = LossConfig.kpt_l1_weight
+    kpt_loss_sigmas: tuple[float, ...] = LossConfig.kpt_loss_sigmas
     kpt_sigma_final: float = 0.0
     """0: the OKS loss keeps ``kpt_loss_sigmas``; above 0, every slot's sigma narrows
     geometrically epoch by epoch from its ``kpt_loss_sigmas`` value to this one at the last
-    epoch (toward the metric's 0.05: a stronger pull on small errors late in training)."""
-    anchor_t: float = 4.0
+    epoch."""
+    anchor_t: float = LossConfig.anchor_t
     anchor_bpr: float = 0.98
     """Re-fit the anchors when their best possible recall is below this (YOLOv5: 0.98); above
     1, always fit them to the training boxes."""
-    assigner: str = "static"
-    """Which predictions learn each shoot: ``static`` (YOLOv7-pose's anchor and cell rule),
-    ``simota`` (YOLOv7's dynamic choice) or ``tal`` (task-aligned, as TOOD and YOLOv8); see
-    ``yolopc.losses.criterion``."""
-    obj_target: str = "iou"
+    assigner: str = LossConfig.assigner
+    obj_target: str = LossConfig.obj_target
     gain_scaling: bool = False
     """YOLOv7's scaling of the loss gains by the number of levels, classes and image size:
     box x 3/L, cls x nc/80 x 3/L, obj x (imgsz/640)^2 x 3/L."""
     autoanchor: bool = True
-    # online augmentation (yolopc.data.transforms.AugmentConfig)
-    mosaic: float = 1.0
-    degrees: float = 0.0
-    translate: float = 0.1
-    scale: float = 0.25
-    """The affine augmentation scales each image by a random factor in [1 - scale,
-    1 + scale] (YOLOv7: 0.5, ``recipe=yolov7``)."""
-    shear: float = 0.0
-    fliplr: float = 0.5
-    flipud: float = 0.0
-    hsv_h: float = 0.015
-    hsv_s: float = 0.7
-    hsv_v: float = 0.4
+    # online augmentation (yolopc.data.transforms.AugmentConfig: its defaults, its meanings)
+    mosaic: float = AugmentConfig.mosaic
+    degrees: float = AugmentConfig.degrees
+    translate: float = AugmentConfig.translate
+    scale: float = AugmentConfig.scale
+    shear: float = AugmentConfig.shear
+    fliplr: float = AugmentConfig.fliplr
+    flipud: float = AugmentConfig.flipud
+    hsv_h: float = AugmentConfig.hsv_h
+    hsv_s: float = AugmentConfig.hsv_s
+    hsv_v: float = AugmentConfig.hsv_v
     close_mosaic: int = 10
     cache: bool = False
     # evaluation
@@ -112,7 +107,6 @@ class TrainConfig:
     recipe: str = "yolopc"
     """The recipe the settings started from (see ``RECIPES``): ``yolopc``, the defaults, or
     ``yolov7``, YOLOv7-pose's own."""
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         problem = self.problem()
@@ -126,9 +120,8 @@ class TrainConfig:
         for key, low in whole.items():
             if getattr(self, key) < low:
                 return f"{key} {getattr(self, key)}: must be at least {low}"
-        if self.imgsz < 64 or self.imgsz % 64:
-            return (f"imgsz {self.imgsz}: must be a positive multiple of 64 (the largest "
-                    "stride), e.g. 320 or 640")
+        if schema.imgsz_problem(self.imgsz):
+            return schema.imgsz_problem(self.imgsz)
         if not self.lr0 > 0 or not self.lrf > 0:
             return f"lr0 {self.lr0} and lrf {self.lrf} must be positive"
         for key in ("time_limit", "warmup_epochs", "degrees", "translate", "shear",
@@ -146,6 +139,17 @@ class TrainConfig:
             return f"val_iou {self.val_iou}: must be within 0 (excluded) and 1"
         return None
 
+    @property
+    def loss(self) -> LossConfig:
+        """The loss settings, for :class:`~yolopc.losses.criterion.PoseCriterion`."""
+        return LossConfig(**{name: getattr(self, name) for name in LOSS_FIELDS})
+
+    @property
+    def augment(self) -> AugmentConfig:
+        """The online augmentation settings, for the training loader."""
+        return AugmentConfig(**{f.name: getattr(self, f.name)
+                                for f in dataclasses.fields(AugmentConfig)})
+
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
         data["kpt_loss_sigmas"] = list(self.kpt_loss_sigmas)
@@ -154,6 +158,7 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         known = {f.name for f in dataclasses.fields(cls)}
+        data = {k: v for k, v in data.items() if k != "extra"}  # read by nothing, older runs
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"unknown training settings: {unknown}")
@@ -199,9 +204,9 @@ class TrainConfig:
 
 YOLOV7_RECIPE: dict[str, Any] = {
     "optimizer": "SGD", "lr0": 0.01, "lrf": 0.01, "momentum": 0.937, "schedule": "cosine",
-    "warmup_bias_lr": 0.1, "nbs": 64, "close_mosaic": 0, "obj_target": "box",
-    "kpt_l1_weight": 0.0, "ema_tau": 2000.0, "anchor_bpr": 0.98, "box_weight": 0.05,
-    "scale": 0.5,
+    "warmup_bias_lr": 0.1, "nbs": 64, "close_mosaic": 0, "obj_target": YOLOV7_LOSS.obj_target,
+    "kpt_l1_weight": YOLOV7_LOSS.kpt_l1_weight, "ema_tau": 2000.0, "anchor_bpr": 0.98,
+    "box_weight": YOLOV7_LOSS.box_weight, "scale": 0.5,
 }
 """YOLOv7-pose's recipe (its ``hyp.pose.yaml`` and ``train.py``) for what the yolopc defaults
 change; the other loss gains, augmentation and schedule length are the same in both."""

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import shutil
-from dataclasses import dataclass
 from pathlib import Path
 
 from yolopc.api import YOLOPC
@@ -25,9 +24,11 @@ from yolopc.config import TrainConfig
 from yolopc.data.analyze import analyze_dataset, format_summary
 from yolopc.data.augment import augment_dataset, format_augment_report
 from yolopc.data.convert import ConvertOptions, convert_labelme, format_report
+from yolopc.data.depth_maps import read_camera
 from yolopc.data.synth import synthesize
+from yolopc.demo_options import DemoOptions
 from yolopc.engine.fit import fit
-from yolopc.inference.predictor import Predictor, TorchBackend, read_camera
+from yolopc.inference.predictor import Predictor, TorchBackend
 from yolopc.inference.results import Results
 from yolopc.inference.writer import PredictionWriter
 from yolopc.metrics.breakdown import format_metrics, metrics_for_json
@@ -36,31 +37,10 @@ HOLDOUT_SEED_OFFSET = 10_000
 """Held-out scenes use seeds far from the training scenes'."""
 
 
-@dataclass
-class DemoOptions:
-    """What the demo runs. minutes: training budget; images: synthetic photos for the dataset
-    (12.5% of them, at least 30 with the default 240, are the test split); size: (width,
-    height) of each photo; imgsz: network input; holdout: unseen scenes to predict."""
-
-    out: Path = Path("demo")
-    minutes: float = 5.0
-    images: int = 240
-    size: tuple[int, int] = (640, 480)
-    imgsz: int = 320
-    batch: int = 8
-    holdout: int = 4
-    difficulty: str = "normal"
-    seed: int = 0
-    workers: int = -1
-    progress: bool = True
-
-
 def train_config(options: DemoOptions, data: Path) -> TrainConfig:
     """``yolopc train``'s defaults with a time budget: the epoch count follows the minutes, so
-    the learning-rate schedule still runs to its end. The batch (8) is not accumulated
-    (``nbs`` = batch): in 5 minutes on 2 cores that is twice the optimiser steps of batch 16
-    for about 1.1x the time per image, and test box AP50 0.51 instead of 0.46 (see
-    ``docs/learning.md``)."""
+    the learning-rate schedule still runs to its end. The batch is not accumulated
+    (``nbs`` = batch): a short budget gets one optimiser step per batch."""
     return TrainConfig(
         data=str(data), model="yolo-pc-n", epochs=300, imgsz=options.imgsz, batch=options.batch,
         nbs=options.batch, workers=options.workers, seed=options.seed, project=str(options.out),

@@ -190,3 +190,16 @@ def coco_skeleton(class_name: str) -> list[list[int]]:
         [KEYPOINT_INDEX[line.start] + 1, KEYPOINT_INDEX[line.end] + 1]
         for line in POSE_LINES[class_name]
     ]
+
+
+INPUT_MULTIPLE = 64
+"""Network input sides are multiples of this many pixels: the stride of the coarsest level of
+the largest presets (P6), so that every level's grid is whole."""
+
+
+def imgsz_problem(imgsz: int) -> str | None:
+    """What is wrong with ``imgsz`` as a network input side (pixels), or None."""
+    if imgsz < INPUT_MULTIPLE or imgsz % INPUT_MULTIPLE:
+        return (f"imgsz {imgsz}: must be a positive multiple of {INPUT_MULTIPLE} (the largest "
+                "stride), e.g. 320 or 640")
+    return None

@@ -11,7 +11,7 @@ import torch
 from oracle_backend import OracleBackend
 from yolopc import schema
 from yolopc.data.dataset import TeaShootDataset, build_dataloader
-from yolopc.engine.evaluate import evaluate_backend, split_decoded, split_depth_maps
+from yolopc.engine.evaluate import evaluate_backend, split_depth_maps
 
 NC, K = schema.NUM_CLASSES, schema.NUM_KEYPOINTS
 IMGSZ = 128
@@ -38,15 +38,15 @@ def test_boxes_off_by_most_of_their_width_are_not_found(dataset):
     assert metrics["box_AP50"] < 0.2
 
 
-def test_split_decoded_follows_the_export_layout():
-    rows = torch.arange(2 * 3 * (5 + NC + 3 * K), dtype=torch.float32).view(2, 3, -1)
-    decoded = split_decoded(rows, NC)
-    assert decoded["boxes"].shape == (2, 3, 4) and decoded["objectness"].shape == (2, 3)
-    assert decoded["class_scores"].shape == (2, 3, NC)
-    assert decoded["keypoints"].shape == (2, 3, K, 3)
-    assert decoded["keypoints"][0, 0, 0, 0] == 5 + NC  # the first keypoint x follows the classes
-    with pytest.raises(ValueError, match="values per row"):
-        split_decoded(rows[..., :-1], NC)
+def test_rows_of_another_layout_are_refused_naming_the_layout(dataset):
+    split = TeaShootDataset(dataset, "train", IMGSZ)
+    oracle = OracleBackend(split)
+
+    def short_rows(images: np.ndarray) -> np.ndarray:
+        return oracle(images)[..., :-1]
+
+    with pytest.raises(ValueError, match=r"expected \(B, N, 25\)"):
+        evaluate_backend(short_rows, build_dataloader(split, 2, workers=0), progress=False)
 
 
 def test_depth_maps_of_the_dataset_give_the_picking_point_in_mm(dataset):
@@ -83,3 +83,42 @@ def test_depth_lookup_defaults_and_overrides(dataset, tmp_path):
         split_depth_maps(info, "val", camera=tmp_path / "cam.json")
     with pytest.raises(FileNotFoundError, match="no camera intrinsics"):
         split_depth_maps(info, "train", camera=tmp_path / "missing.json")
+
+
+def test_val_and_predict_give_the_same_detections_of_one_checkpoint(dataset, tmp_path):
+    """``yolopc val`` scores what ``yolopc predict`` returns: the same checkpoint through the
+    predictor and through the evaluation path gives the same shoots, in the same pixels
+    (exactly with the predictor's backend, as ``val --dtype`` and ``.onnx`` run it; to float
+    rounding through the unfused network that training validates)."""
+    from yolopc.api import YOLOPC
+    from yolopc.engine.evaluate import backend_batches, predict_batches
+    from yolopc.inference.predictor import Predictor, TorchBackend
+
+    torch.manual_seed(0)
+    model = YOLOPC.from_preset("yolo-pc-n")
+    for conv in model.model.head.det:  # a network that answers: objectness about 0.5
+        conv.bias.data.view(3, -1)[:, 4] = 0.0
+    model.imgsz = IMGSZ
+    split = TeaShootDataset(dataset, "train", IMGSZ)
+    backend = TorchBackend(model.model, IMGSZ)
+    options = {"conf": 0.05, "iou": 0.5, "max_det": 30}
+    predicted = {result.image: result.shoots for result in Predictor(
+        backend, kpt_conf=0.0, batch=4, keep_images=False, **options)(
+            [str(p) for p in split.images])}
+    loader = build_dataloader(split, 4, workers=0)
+    seen = 0
+    for batch, found in backend_batches(backend, loader, progress=False, **options):
+        for path, detections in zip(batch["paths"], found):
+            shoots = predicted[str(path)]
+            assert len(detections) == len(shoots) > 5
+            for key in ("classes", "scores", "boxes", "keypoints"):
+                np.testing.assert_array_equal(getattr(detections, key), getattr(shoots, key))
+            seen += 1
+    assert seen == len(split)
+    for batch, found in predict_batches(model.model, loader, torch.device("cpu"),
+                                        progress=False, **options):
+        for path, detections in zip(batch["paths"], found):
+            shoots = predicted[str(path)]
+            best = min(len(shoots), 5)  # the highest scores: far from any tie
+            np.testing.assert_allclose(detections.boxes[:best], shoots.boxes[:best], atol=1e-3)
+            np.testing.assert_array_equal(detections.classes[:best], shoots.classes[:best])

@@ -19,15 +19,8 @@ from yolopc.cli import main
 from yolopc.config import TrainConfig
 from yolopc.data.convert import ConvertOptions, convert_labelme
 from yolopc.data.synth import synthesize
-from yolopc.engine.fit import (
-    PLOT_EVERY_S,
-    _write_results,
-    epochs_within,
-    fit,
-    loss_sigmas,
-    metric_columns,
-    plot_due,
-)
+from yolopc.engine.fit import epochs_within, fit, loss_sigmas
+from yolopc.engine.run_log import PLOT_EVERY_S, metric_columns, plot_due, write_results
 from yolopc.models.checkpoint import load_checkpoint, save_checkpoint
 
 QUICK = dict(model="ghost-n", imgsz=64, batch=2, workers=0, epochs=2, warmup_epochs=0,
@@ -232,9 +225,9 @@ def test_image_size_must_be_a_multiple_of_64(dataset, tmp_path):
 
 def test_results_csv_aligns_columns_by_name_whatever_the_order_of_a_row(tmp_path):
     path = tmp_path / "results.csv"
-    _write_results(path, {"epoch": 0, "grad/total": 9.0, "pos/P3": 7.0})
-    _write_results(path, {"epoch": 1, "pos/P3": 6.0, "grad/total": 5.0})  # another order
-    _write_results(path, {"epoch": 2, "grad/total": 4.0, "pos/P3": 5.0, "box_AP50": 0.5})
+    write_results(path, {"epoch": 0, "grad/total": 9.0, "pos/P3": 7.0})
+    write_results(path, {"epoch": 1, "pos/P3": 6.0, "grad/total": 5.0})  # another order
+    write_results(path, {"epoch": 2, "grad/total": 4.0, "pos/P3": 5.0, "box_AP50": 0.5})
     with path.open() as handle:
         rows = list(csv.DictReader(handle))
     assert [r["grad/total"] for r in rows] == ["9.0", "5.0", "4.0"]

@@ -170,3 +170,19 @@ def test_calibration_goes_in_equal_chunks_of_batches():
     while (batch := reader.get_next()) is not None:
         seen.append(batch["images"][:, 0, 0, 0].tolist())
     assert seen == [[12.0, 13.0], [14.0, 0.0]]
+
+
+def test_calibration_leaves_the_terminal_and_the_root_logger_alone(exported, capfd, caplog):
+    """ONNX Runtime prints a line per calibration chunk and warns once per weight without a
+    channel axis; a table printed around an int8 export must not drown in them."""
+    import logging
+
+    float_path, _, root = exported
+    handlers = list(logging.getLogger().handlers)
+    with caplog.at_level(logging.WARNING):
+        quantize_onnx(float_path, root, out=float_path.with_name("quiet.int8.onnx"), images=3,
+                      progress=False)
+    out, err = capfd.readouterr()
+    assert "Collecting tensor data" not in out + err and "out-of-range" not in out + err
+    assert not [r for r in caplog.records if "onnxruntime" in r.pathname]
+    assert logging.getLogger().handlers == handlers

@@ -9,8 +9,9 @@ import pytest
 
 from square_backend import WhiteSquareBackend, square_image
 from yolopc import schema
+from yolopc.data.depth_maps import find_depth, read_camera
 from yolopc.data.synth import synthesize
-from yolopc.inference.predictor import Predictor, find_depth, letterbox_image, read_camera
+from yolopc.inference.predictor import Predictor, letterbox_image
 from yolopc.inference.results import load_json_schema
 from yolopc.inference.sources import iter_frames
 from yolopc.inference.writer import PredictionWriter

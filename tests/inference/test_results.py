@@ -11,7 +11,7 @@ import pytest
 
 from yolopc import schema
 from yolopc.data.labelme import read_labelme
-from yolopc.inference.nms import RawShoots
+from yolopc.detections import Detections
 from yolopc.inference.results import Results, load_json_schema
 
 VALIDATOR = jsonschema.Draft202012Validator(load_json_schema())
@@ -26,7 +26,7 @@ def two_shoots() -> Results:
     keypoints[0, [2, 4]] = [[11, 11, 0.9], [12, 12, 0.9]]  # Bud1 does not own these slots
     keypoints[1] = [[250, 40, 0.9], [280, 80, 0.9], [220, 100, 0.9], [250, 90, 0.9],
                     [250, 120, 0.3], [250, 150, 0.9]]  # leaf2_base below kpt_conf
-    shoots = RawShoots(boxes=np.array([[90, 130, 190, 210], [210, 30, 290, 160]], float),
+    shoots = Detections(boxes=np.array([[90, 130, 190, 210], [210, 30, 290, 160]], float),
                        scores=np.array([0.8, 0.6]), classes=np.array([0, 1]),
                        keypoints=keypoints)
     return Results("field/a.jpg", 320, 240, shoots, kpt_conf=0.5,

@@ -3,7 +3,7 @@
 import numpy as np
 
 from yolopc import schema
-from yolopc.inference.nms import postprocess_image
+from yolopc.inference.postprocess import postprocess_image
 from yolopc.inference.tta import FlipAugmented, unflip_rows
 
 NC, K = schema.NUM_CLASSES, schema.NUM_KEYPOINTS

@@ -10,6 +10,7 @@ import torch
 
 from yolopc import schema
 from yolopc.losses.assigner import assign_targets
+from yolopc.losses.config import YOLOV7_LOSS, LossConfig
 from yolopc.losses.criterion import PoseCriterion, default_balance
 from yolopc.losses.iou import bbox_iou
 from yolopc.models.codec import LOGIT, PoseCodec, decode_boxes
@@ -30,7 +31,8 @@ LEAF2 = [schema.KEYPOINT_INDEX["leaf2_top"], schema.KEYPOINT_INDEX["leaf2_base"]
 
 
 def make_criterion(anchors: torch.Tensor = ANCHORS, **options: object) -> PoseCriterion:
-    return PoseCriterion(anchors=anchors, strides=STRIDES, **options)
+    """YOLOv7-pose's loss (no L1 term, CIoU objectness targets), ``options`` replacing it."""
+    return PoseCriterion(anchors=anchors, strides=STRIDES, loss=YOLOV7_LOSS, **options)
 
 
 def kx(slot: int) -> int:
@@ -256,8 +258,26 @@ def test_criterion_trains_the_real_network() -> None:
     assert criterion.box_loss == "eiou"
     total, items = criterion(model(torch.rand(2, 3, SIZE, SIZE)), two_shoots())
     total.backward()
-    assert torch.isfinite(total) and set(items) == {"box", "obj", "cls", "kpt", "kpt_vis"}
+    assert torch.isfinite(total) and set(items) == {"box", "obj", "cls", "kpt", "kpt_vis",
+                                                     "kpt_l1"}
     assert all(p.grad is not None for p in model.parameters())
+
+
+def test_one_set_of_loss_defaults_from_training_settings_to_the_criterion() -> None:
+    """The criterion built without settings, the training defaults and YOLOv7's recipe agree
+    with LossConfig: nothing keeps a second copy of a gain."""
+    from yolopc.config import RECIPES, TrainConfig
+
+    model = YOLOPose(preset("yolo-pc-n"))
+    assert TrainConfig().loss == LossConfig() == PoseCriterion(model).loss
+    assert TrainConfig().with_overrides(["recipe=yolov7"]).loss == YOLOV7_LOSS
+    assert all(getattr(YOLOV7_LOSS, key) == value for key, value in RECIPES["yolov7"].items()
+               if hasattr(YOLOV7_LOSS, key))
+    gains = PoseCriterion(model, TrainConfig(box_weight=0.2).loss).gains
+    assert gains["box"] == 0.2 and gains["kpt_l1"] == LossConfig().kpt_l1_weight
+    assert "kpt_l1" not in PoseCriterion(model, kpt_l1_weight=0).gains
+    with pytest.raises(TypeError, match="unknown loss settings"):
+        PoseCriterion(model, box_gain=1.0)
 
 
 def test_batch_without_targets_learns_only_objectness() -> None:

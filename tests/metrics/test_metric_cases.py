@@ -9,7 +9,7 @@ import pytest
 
 from yolopc import schema
 from yolopc.data.formats import Shoots
-from yolopc.metrics import Evaluator, Predictions, compute_metrics, format_metrics
+from yolopc.metrics import Detections, Evaluator, compute_metrics, format_metrics
 
 OWNED = np.asarray(schema.CLASS_KEYPOINT_MASK)
 
@@ -30,16 +30,16 @@ def scene(*shoots: tuple, occlusion: list[float | None] | None = None) -> Shoots
                         occlusion or [None] * len(shoots))
 
 
-def detections(gt: Shoots, scores: list[float] | None = None) -> Predictions:
+def detections(gt: Shoots, scores: list[float] | None = None) -> Detections:
     """Perfect detections of ``gt``: its boxes and keypoints, keypoint confidence 0.9."""
     kpts = gt.keypoints.copy()
     kpts[..., 2] = 0.9
     scores = np.linspace(0.9, 0.5, len(gt)) if scores is None else np.asarray(scores, float)
-    return Predictions(gt.classes.copy(), scores, gt.boxes.copy(), kpts)
+    return Detections(gt.classes.copy(), scores, gt.boxes.copy(), kpts)
 
 
-def join(a: Predictions, b: Predictions) -> Predictions:
-    return Predictions(*(np.concatenate([getattr(a, k), getattr(b, k)])
+def join(a: Detections, b: Detections) -> Detections:
+    return Detections(*(np.concatenate([getattr(a, k), getattr(b, k)])
                          for k in ("classes", "scores", "boxes", "keypoints")))
 
 
@@ -80,7 +80,7 @@ def test_bud1_leaf2_slots_never_affect_anything():
     pred.keypoints[:, :, :2] += 3.0
     results = []
     for garbage in (0.0, 1e4):
-        moved = Predictions(pred.classes, pred.scores, pred.boxes, pred.keypoints.copy())
+        moved = Detections(pred.classes, pred.scores, pred.boxes, pred.keypoints.copy())
         moved.keypoints[:, [2, 4], :2] = garbage
         results.append(compute_metrics([gt], [moved]))
     assert results[0] == results[1]
@@ -149,7 +149,7 @@ def test_nothing_to_judge_is_minus_one():
     metrics = Evaluator().compute()
     assert metrics["images"] == 0
     assert metrics["box_AP50"] == metrics["APK"] == metrics["NME"] == -1.0
-    only_bud2 = compute_metrics([scene(shoot(1, 0, 0))], [Predictions()])
+    only_bud2 = compute_metrics([scene(shoot(1, 0, 0))], [Detections()])
     assert only_bud2["per_class"]["Bud1"]["box_AP50"] == -1.0
     assert only_bud2["box_AP50"] == 0.0  # the mean skips the class without ground truth
 
@@ -172,17 +172,17 @@ def test_metrics_are_json_and_print_as_tables():
 def test_bad_input_is_refused_with_the_image_named():
     evaluator = Evaluator()
     gt = scene(shoot(0, 0, 0))
-    bad = Predictions(np.array([0]), np.array([0.5]), np.zeros((1, 4)), np.zeros((1, 4, 3)))
+    bad = Detections(np.array([0]), np.array([0.5]), np.zeros((1, 4)), np.zeros((1, 4, 3)))
     with pytest.raises(ValueError, match=r"image 'a': predictions need .* keypoints \(M, 6, 3\)"):
         evaluator.update(gt, bad, image_id="a")
-    evaluator.update(gt, Predictions(), image_id="b")
+    evaluator.update(gt, Detections(), image_id="b")
     with pytest.raises(ValueError, match="image 'b' was added twice"):
-        evaluator.update(gt, Predictions(), image_id="b")
+        evaluator.update(gt, Detections(), image_id="b")
     with pytest.raises(ValueError, match="all ints or all strings"):
-        evaluator.update(gt, Predictions(), image_id=3)
+        evaluator.update(gt, Detections(), image_id=3)
     with pytest.raises(ValueError, match="lighting must be one of"):
-        evaluator.update(gt, Predictions(), image_id="c", lighting="dim")
+        evaluator.update(gt, Detections(), image_id="c", lighting="dim")
     with pytest.raises(ValueError, match="class id 2"):
-        evaluator.update(scene((2, [0, 0, 1, 1], np.zeros((6, 3)))), Predictions(), "d")
+        evaluator.update(scene((2, [0, 0, 1, 1], np.zeros((6, 3)))), Detections(), "d")
     with pytest.raises(ValueError, match="6 positive numbers"):
         Evaluator(sigmas=[0.05] * 4)

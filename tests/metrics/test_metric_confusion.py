@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 from test_metric_cases import detections, join, scene, shoot
 
-from yolopc.metrics import Predictions, compute_metrics, format_metrics
+from yolopc.metrics import Detections, compute_metrics, format_metrics
 from yolopc.metrics.confusion import grade_confusion
 
 
-def as_grade(pred: Predictions, grade: int, scores: list[float]) -> Predictions:
+def as_grade(pred: Detections, grade: int, scores: list[float]) -> Detections:
     """The same boxes and keypoints reported as ``grade`` with ``scores``."""
-    return Predictions(np.full(len(pred), grade), np.asarray(scores, float), pred.boxes.copy(),
+    return Detections(np.full(len(pred), grade), np.asarray(scores, float), pred.boxes.copy(),
                        pred.keypoints.copy())
 
 

@@ -8,7 +8,7 @@ import pytest
 from test_metric_cases import scene
 
 from yolopc import schema
-from yolopc.metrics import Predictions, compute_metrics
+from yolopc.metrics import Detections, compute_metrics
 from yolopc.metrics.keypoints import layout_summary, relative_layout
 
 OWNED = np.asarray(schema.CLASS_KEYPOINT_MASK)
@@ -28,14 +28,14 @@ def varied_shoots(count: int = 12, seed: int = 0):
     return scene(*shoots)
 
 
-def predicted_in_boxes(gt, boxes: np.ndarray, layout: np.ndarray) -> Predictions:
+def predicted_in_boxes(gt, boxes: np.ndarray, layout: np.ndarray) -> Detections:
     """Detections of ``gt``'s classes at ``boxes`` (N, 4) with keypoints placed at ``layout``
     (N, 6, 2), relative to each box in box units."""
     centre = (boxes[:, None, :2] + boxes[:, None, 2:]) / 2
     size = np.sqrt((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]))
     kpts = np.concatenate([centre + layout * size[:, None, None],
                            np.full((len(boxes), 6, 1), 0.9)], axis=-1)
-    return Predictions(gt.classes.copy(), np.linspace(0.9, 0.5, len(gt)), boxes, kpts)
+    return Detections(gt.classes.copy(), np.linspace(0.9, 0.5, len(gt)), boxes, kpts)
 
 
 def moved_boxes(gt) -> np.ndarray:

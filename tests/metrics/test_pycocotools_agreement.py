@@ -14,7 +14,7 @@ from pycocotools.cocoeval import COCOeval
 
 from yolopc import schema
 from yolopc.data.formats import Shoots, coco_annotations, coco_document, coco_image
-from yolopc.metrics import Predictions, coco_results, compute_metrics
+from yolopc.metrics import Detections, coco_results, compute_metrics
 
 WIDTH, HEIGHT = 640, 480
 SIGMAS = (0.05, 0.06, 0.07, 0.05, 0.08, 0.04)
@@ -57,7 +57,7 @@ def random_gt(rng: np.random.Generator, count: int) -> Shoots:
     return Shoots.stack(classes, boxes, keypoints, occlusion)
 
 
-def random_predictions(rng: np.random.Generator, gt: Shoots, flood: int = 0) -> Predictions:
+def random_predictions(rng: np.random.Generator, gt: Shoots, flood: int = 0) -> Detections:
     """Noisy detections of most shoots, some of the wrong class, duplicates, false positives
     (``flood`` more on class 0), tied scores (two decimals), garbage in unowned slots."""
     classes, scores, boxes, keypoints = [], [], [], []
@@ -95,18 +95,18 @@ def random_predictions(rng: np.random.Generator, gt: Shoots, flood: int = 0) -> 
         add(0 if flooding else int(rng.integers(0, 2)), box, points,
             rng.uniform(0, 0.3) if flooding else rng.uniform(0, 1))
     if not classes:
-        return Predictions()
+        return Detections()
     order = rng.permutation(len(classes))
-    return Predictions(np.asarray(classes)[order], np.asarray(scores)[order],
+    return Detections(np.asarray(classes)[order], np.asarray(scores)[order],
                        np.asarray(boxes)[order], np.asarray(keypoints)[order])
 
 
-def random_scenes(seed: int, images: int = 20) -> tuple[list[Shoots], list[Predictions]]:
+def random_scenes(seed: int, images: int = 20) -> tuple[list[Shoots], list[Detections]]:
     rng = np.random.default_rng(seed)
     gts = [random_gt(rng, int(rng.integers(0, 26))) for _ in range(images)]
     gts[1] = Shoots()  # an image with detections only
     preds = [random_predictions(rng, gt, flood=320 if i == 2 else 0) for i, gt in enumerate(gts)]
-    preds[3] = Predictions()  # an image with ground truth only
+    preds[3] = Detections()  # an image with ground truth only
     return gts, preds
 
 

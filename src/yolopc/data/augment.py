@@ -266,6 +266,36 @@ def _read_json(path: Path) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
+def _augmented_copy(root: Path, image_dir_name: str, label_dir: Path, original: Any,
+                    method: str, k: int, seed: int, rotate_limit: float, image_id: int,
+                    first_ann_id: int) -> tuple[dict, list[dict], dict, list[dict]]:
+    """The ``k``-th image that ``method`` makes from ``original``, written with its label
+    file; returns its COCO image entry, COCO annotations, manifest entry and problems."""
+    rng = np.random.default_rng((seed, METHODS.index(method), k))
+    result = augment_image(
+        read_image(root / original.file), shoots_from_coco(original.annotations), method, rng,
+        rotate_limit,
+    )
+    name = f"{Path(original.file).stem}__{method}_{k:03d}.jpg"
+    path = root / image_dir_name / name
+    write_image(path, result.image)
+    data = path.read_bytes()
+    height, width = result.image.shape[:2]
+    (label_dir / f"{path.stem}.txt").write_text(format_yolo_rows(result.shoots, width, height))
+    augmentation = {"method": method, "params": result.params, "source_image": original.file}
+    image = coco_image(image_id, name, width, height, mean_grey(decode_image(data, str(path))),
+                       source=original.coco_entry.get("source"), augmentation=augmentation)
+    annotations = coco_annotations(result.shoots, image_id, first_ann_id)
+    for ann, i in zip(annotations, result.kept):
+        source_ann = original.annotations[i]
+        ann.update({key: source_ann[key] for key in ("occlusion", "occlusion_level")
+                    if key in source_ann})
+    file = f"{image_dir_name}/{name}"
+    entry = {"file": file, "split": "train", "sha256": hashlib.sha256(data).hexdigest(),
+             "source": original.manifest_entry.get("source"), "augmentation": augmentation}
+    return image, annotations, entry, [{"file": file, **problem} for problem in result.problems]
+
+
 def augment_dataset(
     root: Path,
     target: int,
@@ -320,45 +350,15 @@ def augment_dataset(
     bar = progress_bar(jobs, enabled=progress, desc="augment", unit="image")
     for j, (method, k) in enumerate(bar):
         original = originals[order[j % len(originals)]]
-        rng = np.random.default_rng((seed, METHODS.index(method), k))
-        result = augment_image(
-            read_image(root / original.file), shoots_from_coco(original.annotations), method, rng,
-            rotate_limit,
-        )
-        name = f"{Path(original.file).stem}__{method}_{k:03d}.jpg"
-        path = image_dir / name
-        write_image(path, result.image)
-        data = path.read_bytes()
-        height, width = result.image.shape[:2]
-        (label_dir / f"{path.stem}.txt").write_text(format_yolo_rows(result.shoots, width, height))
-
-        augmentation = {"method": method, "params": result.params, "source_image": original.file}
-        coco["images"].append(
-            coco_image(
-                next_image_id, name, width, height, mean_grey(decode_image(data, str(path))),
-                source=original.coco_entry.get("source"), augmentation=augmentation,
-            )
-        )
-        annotations = coco_annotations(result.shoots, next_image_id, next_ann_id)
-        for ann, i in zip(annotations, result.kept):
-            source_ann = original.annotations[i]
-            ann.update({key: source_ann[key] for key in ("occlusion", "occlusion_level")
-                        if key in source_ann})
+        image, annotations, entry, found = _augmented_copy(
+            root, image_dir_name, label_dir, original, method, k, seed, rotate_limit,
+            next_image_id, next_ann_id)
+        coco["images"].append(image)
         coco["annotations"] += annotations
+        manifest["images"].append(entry)
+        problems += found
         next_image_id += 1
         next_ann_id += len(annotations)
-
-        file = f"{image_dir_name}/{name}"
-        manifest["images"].append(
-            {
-                "file": file,
-                "split": "train",
-                "sha256": hashlib.sha256(data).hexdigest(),
-                "source": original.manifest_entry.get("source"),
-                "augmentation": augmentation,
-            }
-        )
-        problems += [{"file": file, **problem} for problem in result.problems]
 
     report = {
         "target": target,

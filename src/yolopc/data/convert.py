@@ -24,13 +24,15 @@ from yolopc.data.imageio import mean_grey
 from yolopc.data.labelme import (
     MISSING_IMAGE,
     NOT_LABELME,
+    UNREADABLE_JSON,
+    LabelmeFile,
+    read_labelme,
+)
+from yolopc.data.labelme_shapes import (
     POINTS_WITHOUT_BOX,
     UNKNOWN_LABEL,
-    UNREADABLE_JSON,
     GroupingOptions,
-    LabelmeFile,
     Problem,
-    read_labelme,
 )
 from yolopc.data.labels import LabelResolver
 from yolopc.data.split import group_items, pattern_key, split_groups
@@ -53,12 +55,17 @@ class ConvertOptions:
     seed: int = 0
     label_map: dict[str, str] = field(default_factory=dict)
     strict: bool = False
-    box_from: str | None = None
-    box_margin: float = 0.1
-    default_class: str = "auto"
+    box_from: str | None = GroupingOptions.box_from
+    box_margin: float = GroupingOptions.box_margin
+    default_class: str = GroupingOptions.default_class
+    """``box_from``, ``box_margin``, ``default_class``: :class:`GroupingOptions`."""
     group_pattern: str | None = None
     eval_oks_sigmas: tuple[float, ...] = schema.DEFAULT_EVAL_OKS_SIGMAS
     overwrite: bool = False
+
+    @property
+    def grouping(self) -> GroupingOptions:
+        return GroupingOptions(self.box_from, self.box_margin, self.default_class)
 
 
 @dataclass
@@ -248,11 +255,7 @@ def _prepare_destination(dst: Path, overwrite: bool) -> None:
     (dst / "annotations").mkdir(parents=True, exist_ok=True)
 
 
-def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
-                    progress: bool = True) -> ConvertReport:
-    """Convert the Labelme folder ``src`` into a dataset at ``dst``; see the module docstring."""
-    options = options or ConvertOptions()
-    src, dst = Path(src), Path(dst)
+def _check_arguments(src: Path, dst: Path, options: ConvertOptions) -> None:
     if not src.is_dir():
         raise FileNotFoundError(f"{src}: no such folder")
     if src.resolve().is_relative_to(dst.resolve()):
@@ -262,10 +265,14 @@ def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
         raise ValueError(f"--box-from {options.box_from!r}: only 'keypoints' is supported")
     if options.default_class not in ("auto", *schema.CLASS_NAMES):
         raise ValueError(f"--default-class {options.default_class!r}: use auto, Bud1 or Bud2")
-    resolver = LabelResolver(options.label_map)
-    grouping = GroupingOptions(options.box_from, options.box_margin, options.default_class)
 
-    files = find_labelme_files(src, exclude=dst.resolve())
+
+def _read_sources(files: list[Path], src: Path, options: ConvertOptions, progress: bool
+                  ) -> tuple[list[LabelmeFile], list[Problem], dict[str, dict[str, Any]]]:
+    """Every Labelme file parsed: the files with shoots to write, every problem found, and a
+    manifest record per source file."""
+    resolver = LabelResolver(options.label_map)
+    grouping = options.grouping
     parsed_files: list[LabelmeFile] = []
     problems: list[Problem] = []
     source_records: dict[str, dict[str, Any]] = {}
@@ -290,7 +297,13 @@ def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
         record["image"] = _relative(parsed.image_path, src) if parsed.image_path else None
         record["image_sha256"] = _sha256(_image_bytes(parsed))
         parsed_files.append(parsed)
+    return parsed_files, problems, source_records
 
+
+def _assign_splits(parsed_files: list[LabelmeFile], source_records: dict[str, dict[str, Any]],
+                   options: ConvertOptions) -> tuple[list[int], list[str]]:
+    """Per file, its group (same photo, same pixels or same ``group_pattern`` key) and split;
+    a group never straddles splits."""
     keys = []
     for parsed in parsed_files:
         item_keys = [_source_photo_key(parsed), "sha256:" + source_records[parsed.name][
@@ -302,25 +315,15 @@ def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
     group_of = group_items(keys)
     splits = split_groups(group_of, [p.name for p in parsed_files], options.test_count,
                           options.test_ratio, options.val_ratio, options.seed)
+    return group_of, splits
 
-    stems = output_stems([parsed.name for parsed in parsed_files])
-    for parsed, stem in zip(parsed_files, stems):
-        if stem != flat_stem(parsed.name):
-            problems.append(Problem(parsed.name, "file", RENAMED_OUTPUT,
-                                    f"another file flattens to the same output name; written as "
-                                    f"{stem}", "kept"))
-    images = Counter(splits)
-    shoots = Counter(schema.CLASS_NAMES[c] for p in parsed_files for c in p.shoots.classes)
-    report = ConvertReport(len(files), dict(images), {n: shoots.get(n, 0)
-                                                       for n in schema.CLASS_NAMES},
-                           problems, written=False, destination=dst)
-    if options.strict and problems:
-        return report
-    if not sum(report.shoots.values()):
-        report.empty_reason = why_empty(len(files), problems, src)
-        return report
 
-    _prepare_destination(dst, options.overwrite)
+def _write_files(src: Path, dst: Path, parsed_files: list[LabelmeFile], splits: list[str],
+                 stems: list[str], group_of: list[int],
+                 source_records: dict[str, dict[str, Any]], progress: bool
+                 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Images, YOLO labels, depth maps and the COCO files of every split; the manifest's
+    records of the images and depth maps written."""
     coco: dict[str, tuple[list, list]] = {split: ([], []) for split in formats.SPLITS}
     written_images, written_depths = [], []
     order = sorted(range(len(parsed_files)), key=lambda i: stems[i])
@@ -350,10 +353,41 @@ def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
             written_depths.append({"file": depth_rel, "split": split, "image": image_rel,
                                    "sha256": _sha256(depth_data),
                                    "source": _relative(depth_source, src)})
-
     for split, (images_list, annotations) in coco.items():
         formats.write_json(dst / "annotations" / f"{split}.json", formats.coco_document(
             images_list, annotations, f"yolopc {split} split converted from {src.resolve()}"))
+    return written_images, written_depths
+
+
+def convert_labelme(src: Path, dst: Path, options: ConvertOptions | None = None,
+                    progress: bool = True) -> ConvertReport:
+    """Convert the Labelme folder ``src`` into a dataset at ``dst``; see the module docstring."""
+    options = options or ConvertOptions()
+    src, dst = Path(src), Path(dst)
+    _check_arguments(src, dst, options)
+    files = find_labelme_files(src, exclude=dst.resolve())
+    parsed_files, problems, source_records = _read_sources(files, src, options, progress)
+    group_of, splits = _assign_splits(parsed_files, source_records, options)
+    stems = output_stems([parsed.name for parsed in parsed_files])
+    for parsed, stem in zip(parsed_files, stems):
+        if stem != flat_stem(parsed.name):
+            problems.append(Problem(parsed.name, "file", RENAMED_OUTPUT,
+                                    f"another file flattens to the same output name; written as "
+                                    f"{stem}", "kept"))
+    images = Counter(splits)
+    shoots = Counter(schema.CLASS_NAMES[c] for p in parsed_files for c in p.shoots.classes)
+    report = ConvertReport(len(files), dict(images), {n: shoots.get(n, 0)
+                                                       for n in schema.CLASS_NAMES},
+                           problems, written=False, destination=dst)
+    if options.strict and problems:
+        return report
+    if not sum(report.shoots.values()):
+        report.empty_reason = why_empty(len(files), problems, src)
+        return report
+
+    _prepare_destination(dst, options.overwrite)
+    written_images, written_depths = _write_files(src, dst, parsed_files, splits, stems,
+                                                  group_of, source_records, progress)
     formats.write_dataset_yaml(dst, options.eval_oks_sigmas)
     if (src / CAMERA_FILE).is_file():
         shutil.copyfile(src / CAMERA_FILE, dst / CAMERA_FILE)

@@ -38,13 +38,14 @@ MAX_ASPECT = 20.0
 
 @dataclass
 class AugmentConfig:
-    """Online training augmentation; the defaults are YOLOv5's. Probabilities are 0-1."""
+    """Online training augmentation; the defaults are the training defaults (YOLOv5's, but
+    ``scale``: YOLOv5 and YOLOv7 zoom by 0.5-1.5). Probabilities are 0-1."""
 
     degrees: float = 0.0
     """Rotation drawn from [-degrees, +degrees]."""
     translate: float = 0.1
     """Shift drawn from [-translate, +translate] times the output size, per axis."""
-    scale: float = 0.5
+    scale: float = 0.25
     """Zoom drawn from [1 - scale, 1 + scale]."""
     shear: float = 0.0
     """Shear drawn from [-shear, +shear] degrees, per axis."""

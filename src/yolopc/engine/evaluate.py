@@ -10,7 +10,7 @@ dataset, :func:`split_depth_maps`).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,25 +21,16 @@ from torch import nn
 
 from yolopc import schema
 from yolopc.data.convert import CAMERA_FILE
+from yolopc.data.depth_maps import find_depth, read_camera, read_depth
 from yolopc.data.formats import DatasetInfo, Shoots
 from yolopc.data.transforms import letterbox_to_original
+from yolopc.detections import Detections
 from yolopc.engine.train import autocast_for
-from yolopc.inference.nms import FUSE_KEYPOINTS
-from yolopc.inference.postprocess import Detections, postprocess, scale_to_original
-from yolopc.inference.predictor import find_depth, read_camera, read_depth
+from yolopc.inference.postprocess import FUSE_KEYPOINTS, postprocess_image, scale_to_original
 from yolopc.metrics.breakdown import Evaluator
 from yolopc.metrics.coco_files import load_coco_ground_truth
-from yolopc.metrics.detection import Predictions
 from yolopc.models.codec import PoseCodec
 from yolopc.progress import progress_bar
-
-
-def _predictions(detections: Detections) -> Predictions:
-    return Predictions(
-        classes=detections.classes.cpu().numpy().astype(np.int64),
-        scores=detections.scores.cpu().numpy().astype(np.float64),
-        boxes=detections.boxes.cpu().numpy().astype(np.float64),
-        keypoints=detections.keypoints.cpu().numpy().astype(np.float64))
 
 
 def _loader_ground_truth(batch: dict[str, Any], b: int) -> Shoots:
@@ -75,7 +66,7 @@ class DepthMaps:
 
     def read(self, image_path: str | Path, size: tuple[int, int]) -> np.ndarray | None:
         """The (H, W) depth map of the image at ``image_path`` (found as
-        :func:`~yolopc.inference.predictor.find_depth` finds it), None when it has none.
+        :func:`~yolopc.data.depth_maps.find_depth` finds it), None when it has none.
         ``size``: the image's (width, height); a map of another size is a ValueError that names
         its file."""
         found = find_depth(self.folder, Path(image_path))
@@ -104,51 +95,71 @@ def split_depth_maps(info: DatasetInfo, split: str, depth: str | Path | None = N
     return DepthMaps(folder, read_camera(camera_path))
 
 
-def split_decoded(predictions: torch.Tensor, num_classes: int) -> dict[str, torch.Tensor]:
-    """Rows of an exported model -> :meth:`PoseCodec.decode`'s dict.
-
-    predictions: (B, N, 5 + C + 3K): xyxy pixels, objectness, C class scores, K x (x, y, conf),
-    as :class:`~yolopc.export.onnx.DecodedOutput` lays them out.
-    """
-    tail = predictions.shape[-1] - 5 - num_classes
-    if tail < 0 or tail % 3:
-        raise ValueError(f"predictions with {predictions.shape[-1]} values per row do not fit "
-                         f"5 + {num_classes} classes + 3 x keypoints")
-    return {"boxes": predictions[..., :4], "objectness": predictions[..., 4],
-            "class_scores": predictions[..., 5:5 + num_classes],
-            "keypoints": predictions[..., 5 + num_classes:].unflatten(-1, (tail // 3, 3))}
-
-
-def _detect(loader: torch.utils.data.DataLoader, forward: Callable[[torch.Tensor], dict],
+def _detect(loader: torch.utils.data.DataLoader, forward: Callable[[torch.Tensor], np.ndarray],
             conf: float, iou: float, max_det: int, progress: bool, agnostic: bool = True,
-            fuse_keypoints: float = FUSE_KEYPOINTS):
-    """``(batch, detections in original pixels)`` per batch; ``forward`` maps the loader's
-    images (B, 3, S, S) to decoded predictions (see :func:`split_decoded`); ``agnostic`` and
-    ``fuse_keypoints`` as :func:`~yolopc.inference.postprocess.postprocess` takes them."""
+            fuse_keypoints: float = FUSE_KEYPOINTS) -> Iterator[tuple[dict, list[Detections]]]:
+    """``(batch, detections in original pixels per image)`` per batch.
+
+    ``forward`` maps the loader's images (B, 3, S, S) to decoded rows (B, N, 5 + C + 3K), the
+    layout of :class:`~yolopc.export.onnx.DecodedOutput`; the rows then go through the
+    post-processing that ``yolopc predict`` runs (:func:`postprocess_image` and
+    :func:`scale_to_original`, boxes clipped to the image)."""
     for batch in progress_bar(loader, desc="evaluating", unit="batch", enabled=progress,
                               dynamic_ncols=True):
-        detections = postprocess(forward(batch["images"]), conf, iou, max_det,
-                                 agnostic=agnostic, fuse_keypoints=fuse_keypoints)
-        mapped = [scale_to_original(d.to("cpu"), rp.ratio, rp.pad)
-                  for d, rp in zip(detections, batch["ratio_pads"])]
-        yield batch, mapped
+        rows = forward(batch["images"])
+        detections = []
+        for b, ratio_pad in enumerate(batch["ratio_pads"]):
+            height, width = batch["orig_sizes"][b]
+            shoots = postprocess_image(rows[b], conf, iou, max_det, agnostic=agnostic,
+                                       fuse_keypoints=fuse_keypoints)
+            detections.append(scale_to_original(shoots, ratio_pad.ratio, ratio_pad.pad,
+                                                width, height))
+        yield batch, detections
+
+
+def decoded_rows(decoded: dict[str, torch.Tensor]) -> torch.Tensor:
+    """:meth:`PoseCodec.decode`'s dict -> its rows (B, N, 5 + C + 3K): boxes, objectness,
+    class scores and the flattened keypoints, concatenated."""
+    return torch.cat((decoded["boxes"], decoded["objectness"].unsqueeze(-1),
+                      decoded["class_scores"], decoded["keypoints"].flatten(-2)), dim=-1)
 
 
 @torch.no_grad()
 def predict_batches(model: nn.Module, loader: torch.utils.data.DataLoader,
                     device: torch.device, conf: float = 0.001, iou: float = 0.65,
                     max_det: int = 300, bf16: bool = False, progress: bool = True,
-                    agnostic: bool = True, fuse_keypoints: float = FUSE_KEYPOINTS):
+                    agnostic: bool = True, fuse_keypoints: float = FUSE_KEYPOINTS
+                    ) -> Iterator[tuple[dict, list[Detections]]]:
     """Yield ``(batch, detections in original pixels per image)`` for every batch; NMS across
     grades unless ``agnostic`` is False, keypoints fused above ``fuse_keypoints`` IoU when it
-    is above 0 (see :func:`~yolopc.inference.postprocess.postprocess`)."""
+    is above 0 (see :func:`~yolopc.inference.postprocess.postprocess_image`)."""
     model.eval()
     codec = PoseCodec(model.strides.tolist(), model.anchors)
 
-    def forward(images: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(images: torch.Tensor) -> np.ndarray:
         with autocast_for(device, bf16, amp=True):
             raw = model(images.to(device))
-        return codec.decode([r.float() for r in raw])
+        return decoded_rows(codec.decode([r.float() for r in raw])).float().cpu().numpy()
+
+    yield from _detect(loader, forward, conf, iou, max_det, progress, agnostic, fuse_keypoints)
+
+
+def backend_batches(backend: Callable[[np.ndarray], np.ndarray],
+                    loader: torch.utils.data.DataLoader, conf: float = 0.001,
+                    iou: float = 0.65, max_det: int = 300, progress: bool = True,
+                    agnostic: bool = True, fuse_keypoints: float = FUSE_KEYPOINTS
+                    ) -> Iterator[tuple[dict, list[Detections]]]:
+    """:func:`predict_batches` for a deployment backend (see :func:`evaluate_backend`)."""
+    num_classes = int(getattr(backend, "num_classes", schema.NUM_CLASSES))
+    expected = 5 + num_classes + 3 * schema.NUM_KEYPOINTS
+
+    def forward(images: torch.Tensor) -> np.ndarray:
+        rows = np.asarray(backend(images.numpy()), dtype=np.float32)
+        if rows.ndim != 3 or rows.shape[-1] != expected:
+            raise ValueError(f"the backend gave rows of shape {rows.shape}; expected (B, N, "
+                             f"{expected}): 5 + {num_classes} classes + 3 x "
+                             f"{schema.NUM_KEYPOINTS} keypoints")
+        return rows
 
     yield from _detect(loader, forward, conf, iou, max_det, progress, agnostic, fuse_keypoints)
 
@@ -164,7 +175,7 @@ def _score(batches, ground_truth: dict[str, Any] | None, sigmas: Sequence[float]
             lighting = coco.lighting if coco is not None else None
             height, width = batch["orig_sizes"][b]
             depth_mm = depth.read(path, (width, height)) if depth is not None else None
-            evaluator.update(gt, _predictions(dets), image_id=path.name, lighting=lighting,
+            evaluator.update(gt, dets, image_id=path.name, lighting=lighting,
                              depth_mm=depth_mm, camera=None if depth_mm is None else depth.camera)
     return evaluator.compute()
 
@@ -197,13 +208,8 @@ def evaluate_backend(backend: Callable[[np.ndarray], np.ndarray],
     backend: images (B, 3, S, S) float32 0-1 numpy -> (B, N, 5 + C + 3K) decoded rows; its
     ``num_classes`` attribute (default: the schema's) splits the rows.
     """
-    num_classes = int(getattr(backend, "num_classes", schema.NUM_CLASSES))
-
-    def forward(images: torch.Tensor) -> dict[str, torch.Tensor]:
-        rows = torch.from_numpy(np.asarray(backend(images.numpy()), dtype=np.float32))
-        return split_decoded(rows, num_classes)
-
-    batches = _detect(loader, forward, conf, iou, max_det, progress, agnostic, fuse_keypoints)
+    batches = backend_batches(backend, loader, conf, iou, max_det, progress, agnostic,
+                              fuse_keypoints)
     return _score(batches, coco_ground_truth(loader.dataset), sigmas, max_det, depth)
 
 

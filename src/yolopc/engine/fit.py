@@ -16,29 +16,31 @@ Each epoch reseeds every random generator from ``seed + epoch``, so a run resume
 from __future__ import annotations
 
 import contextlib
-import csv
 import math
 import random
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
+from torch.utils.data import DataLoader
 
 from yolopc.config import TrainConfig, numbered_folder
 from yolopc.data.dataset import TeaShootDataset, build_dataloader
-from yolopc.data.transforms import AugmentConfig
+from yolopc.device import select_device
 from yolopc.engine import distributed as dist
 from yolopc.engine.ema import ModelEMA, unwrap
 from yolopc.engine.evaluate import evaluate
 from yolopc.engine.optim import Schedule, build_optimizer, resolve_optimizer, warmup_iterations
 from yolopc.engine.precise_bn import cached_batches, recompute_bn_statistics
+from yolopc.engine.run_log import RunLog
 from yolopc.engine.train import train_one_epoch
 from yolopc.losses.anchors import check_anchors
-from yolopc.losses.criterion import PoseCriterion
+from yolopc.losses.criterion import PoseCriterion, training_criterion
 from yolopc.models.checkpoint import (
     checkpoint_dict,
     load_checkpoint,
@@ -46,26 +48,6 @@ from yolopc.models.checkpoint import (
     save_checkpoint,
 )
 from yolopc.models.yolo_pose import YOLOPose, preset
-from yolopc.viz.plots import plot_results
-
-PLOT_EVERY_S = 30.0
-PLOT_SHARE = 0.02
-"""During training results.png is redrawn at most every ``PLOT_EVERY_S`` seconds, and so that
-drawing takes at most ``PLOT_SHARE`` of the time: a plot costs 1-3 s on a small CPU, 7% of a
-5-minute demo's epochs when redrawn after each of them."""
-
-
-def plot_due(since_last_s: float, plot_cost_s: float) -> bool:
-    """Whether results.png is redrawn now, ``since_last_s`` after the last drawing, which
-    took ``plot_cost_s``."""
-    return since_last_s > max(PLOT_EVERY_S, plot_cost_s / PLOT_SHARE)
-
-
-def epochs_within(minutes: float, per_epoch_s: float, at_least: int = 1) -> int:
-    """The epoch count whose end comes nearest ``minutes`` at ``per_epoch_s`` an epoch (at
-    least ``at_least``): a time-limited run ends within half an epoch of its budget, on
-    average at it."""
-    return max(at_least, round(minutes * 60 / per_epoch_s))
 
 
 def seed_everything(seed: int) -> None:
@@ -74,30 +56,9 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def select_device(device: str) -> torch.device:
-    """``cpu``, ``cuda``, ``cuda:1``, or GPU indices (``0``, ``0,1``: under torchrun each rank
-    takes its local GPU)."""
-    device = str(device).strip().lower()
-    if device == "cpu":
-        return torch.device("cpu")
-    if not torch.cuda.is_available():
-        raise ValueError(f"--device {device}: CUDA is not available on this machine; use cpu")
-    if device.startswith("cuda"):
-        return torch.device(device)
-    indices = [int(i) for i in device.split(",") if i.strip()]
-    return torch.device("cuda", indices[dist.local_rank() % len(indices)])
-
-
 def run_folder(config: TrainConfig) -> Path:
     """``project/name``, or ``project/name2``, ``name3``... when it exists (unless exist_ok)."""
     return numbered_folder(config.project, config.name, config.exist_ok)
-
-
-def augment_config(config: TrainConfig) -> AugmentConfig:
-    return AugmentConfig(degrees=config.degrees, translate=config.translate, scale=config.scale,
-                         shear=config.shear, flipud=config.flipud, fliplr=config.fliplr,
-                         mosaic=config.mosaic, hsv_h=config.hsv_h, hsv_s=config.hsv_s,
-                         hsv_v=config.hsv_v)
 
 
 def build_model(config: TrainConfig) -> YOLOPose:
@@ -124,22 +85,6 @@ def gradient_groups(model: nn.Module) -> dict[str, list[nn.Parameter]]:
     return groups
 
 
-def build_criterion(model: YOLOPose, config: TrainConfig) -> PoseCriterion:
-    """The loss of ``config`` for ``model`` (gains scaled as YOLOv7 does with ``gain_scaling``)."""
-    box, obj, cls = config.box_weight, config.obj_weight, config.cls_weight
-    if config.gain_scaling:
-        levels = len(model.strides)
-        box *= 3 / levels
-        cls *= model.config.num_classes / 80 * 3 / levels
-        obj *= (config.imgsz / 640) ** 2 * 3 / levels
-    return PoseCriterion(
-        model, box_loss=model.config.box_loss, kpt_loss_sigmas=config.kpt_loss_sigmas,
-        anchor_t=config.anchor_t, box_weight=box, obj_weight=obj, cls_weight=cls,
-        kpt_weight=config.kpt_weight, kpt_vis_weight=config.kpt_vis_weight,
-        kpt_l1_weight=config.kpt_l1_weight, assigner=config.assigner,
-        obj_target=config.obj_target)
-
-
 def loss_sigmas(config: TrainConfig, epoch: int) -> tuple[float, ...]:
     """The OKS loss sigma of every slot at ``epoch``: ``kpt_loss_sigmas``, or with
     ``kpt_sigma_final`` their geometric path to it, reached at the last epoch."""
@@ -150,45 +95,9 @@ def loss_sigmas(config: TrainConfig, epoch: int) -> tuple[float, ...]:
                  for s in config.kpt_loss_sigmas)
 
 
-def _column(name: str) -> str:
-    """results.csv column of a training statistic: losses under ``train/``, gradient norms
-    (``grad/``) and assignment statistics (``pos/``) as they are."""
-    return name if name.startswith(("grad/", "pos/")) else f"train/{name}"
-
-
-def metric_columns(metrics: dict[str, Any]) -> dict[str, float]:
-    """results.csv columns of the val metrics: every number, and every mapping of numbers
-    one level down as ``key/name`` (``nme_per_keypoint/bud_top``, ``picking_point_px/median``);
-    per-class and breakdown tables stay in ``metrics.json``."""
-    columns = {}
-    for key, value in metrics.items():
-        if isinstance(value, (int, float)):
-            columns[key] = round(float(value), 5)
-        elif isinstance(value, dict) and value and all(
-                isinstance(v, (int, float)) for v in value.values()):
-            columns.update({f"{key}/{name}": round(float(v), 5) for name, v in value.items()})
-    return columns
-
-
-def _write_results(path: Path, row: dict[str, Any]) -> None:
-    """Append ``row`` to results.csv under its header; a row with new columns rewrites the
-    file with the wider header (earlier rows get empty cells there)."""
-    rows: list[dict[str, Any]] = []
-    header = list(row)
-    if path.exists():
-        with path.open(newline="") as handle:
-            reader = csv.DictReader(handle)
-            rows = list(reader)
-            header = list(reader.fieldnames or [])
-    if not path.exists() or not set(row) <= set(header):
-        header += [key for key in row if key not in header]
-        with path.open("w", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=header)
-            writer.writeheader()
-            writer.writerows(rows + [row])
-        return
-    with path.open("a", newline="") as handle:
-        csv.DictWriter(handle, fieldnames=header).writerow(row)
+def fitness(metrics: dict[str, Any]) -> float:
+    """Mean of box AP50-95 and pose AP50-95: what ``best.pt`` maximises."""
+    return 0.5 * (float(metrics.get("box_AP50_95", 0.0)) + float(metrics.get("pose_AP50_95", 0.0)))
 
 
 def inference_state(state: dict[str, Any]) -> dict[str, Any]:
@@ -196,15 +105,53 @@ def inference_state(state: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in state.items() if k != "train_state"}
 
 
-def fitness(metrics: dict[str, Any]) -> float:
-    """Mean of box AP50-95 and pose AP50-95: what ``best.pt`` maximises."""
-    return 0.5 * (float(metrics.get("box_AP50_95", 0.0)) + float(metrics.get("pose_AP50_95", 0.0)))
+def epochs_within(minutes: float, per_epoch_s: float, at_least: int = 1) -> int:
+    """The epoch count whose end comes nearest ``minutes`` at ``per_epoch_s`` an epoch (at
+    least ``at_least``): a time-limited run ends within half an epoch of its budget, on
+    average at it."""
+    return max(at_least, round(minutes * 60 / per_epoch_s))
 
 
-def _epoch_line(row: dict[str, Any]) -> str:
-    shown = ("epoch", "train/loss", "box_AP50", "pose_AP50", "APK", "NME", "fitness", "seconds")
-    return "  ".join(f"{k} {row[k]:.4g}" if isinstance(row[k], float) else f"{k} {row[k]}"
-                     for k in shown if k in row)
+class TimeBudget:
+    """``time_limit`` minutes of training, re-estimated after every epoch.
+
+    ``bound``: the epochs asked for (a resumed run keeps its first run's bound, not its last
+    estimate); ``spent_s``: seconds the runs this one resumes already used.
+    """
+
+    def __init__(self, minutes: float, bound: int, spent_s: float = 0.0) -> None:
+        self.minutes, self.bound, self.spent_s = minutes, bound, spent_s
+        self.started = time.time()
+
+    def elapsed_s(self) -> float:
+        """Seconds of the limit used so far, by this run and the ones it resumes."""
+        return self.spent_s + time.time() - self.started
+
+    def epochs(self, epoch: int, first_epoch: int) -> int:
+        """After ``epoch`` (this run began at ``first_epoch``): the epoch count whose end comes
+        nearest the limit at the mean epoch time so far, never above ``bound``."""
+        ran_s = time.time() - self.started
+        per_epoch = ran_s / (epoch + 1 - first_epoch)
+        left_s = self.minutes * 60 - self.spent_s - ran_s
+        return min(self.bound, epoch + 1 + epochs_within(left_s / 60, per_epoch, at_least=0))
+
+
+@dataclass
+class Progress:
+    """Where training stands: what a checkpoint's ``train_state`` carries between epochs."""
+
+    start_epoch: int = 0
+    best_fitness: float = -1.0
+    stale_epochs: int = 0
+
+    def record(self, metrics: dict[str, Any], epoch: int) -> bool:
+        """Count an epoch's validation; True when it is the best so far. Without validation
+        every epoch counts as the best (best.pt is then the latest)."""
+        score = fitness(metrics) if metrics else float(epoch)
+        improved = score > self.best_fitness
+        self.best_fitness = max(self.best_fitness, score)
+        self.stale_epochs = 0 if improved else self.stale_epochs + 1
+        return improved
 
 
 def _resume_state(config: TrainConfig) -> tuple[TrainConfig, dict[str, Any], Path]:
@@ -233,6 +180,139 @@ def interrupt_hint(last: Path, log: Callable[[str], Any]) -> Iterator[None]:
         raise
 
 
+def build_datasets(config: TrainConfig) -> tuple[TeaShootDataset, TeaShootDataset | None]:
+    """The augmented train split and the val split (None without one, or with ``val`` off)."""
+    train_set = TeaShootDataset(config.data, "train", config.imgsz, config.augment,
+                                cache=config.cache, seed=config.seed)
+    val_set = None
+    if config.val and train_set.info.splits.get("val") and any(
+            train_set.info.image_dir("val").iterdir()):
+        val_set = TeaShootDataset(config.data, "val", config.imgsz, False, cache=config.cache)
+    return train_set, val_set
+
+
+def choose_optimizer(config: TrainConfig, train_images: int, log: Callable[[str], Any]
+                     ) -> TrainConfig:
+    """``optimizer=auto`` resolved for this run's length (:func:`resolve_optimizer`)."""
+    if config.optimizer.lower() != "auto":
+        return config
+    images_per_step = max(config.batch * dist.world_size(), config.nbs)
+    steps = math.ceil(train_images / images_per_step) * config.epochs
+    # With a time limit, `epochs` is only a bound and the run counts as short: the demo's
+    # bound of 300 epochs at batch 8 would count 14400 steps, and SGD learns nothing in 5 min.
+    counted = 0 if config.time_limit else steps
+    config = resolve_optimizer(config, counted)
+    length = f"{steps} steps" if counted else f"a run of {config.time_limit:g} minutes"
+    log(f"optimizer auto: {config.optimizer} lr0 {config.lr0:g} momentum "
+        f"{config.momentum:g} for {length}")
+    return config
+
+
+def begin_epoch(config: TrainConfig, epoch: int, train_set: TeaShootDataset,
+                loader: DataLoader, criterion: PoseCriterion) -> None:
+    """Every random generator reseeded from ``seed + epoch`` (a resumed run continues exactly),
+    mosaic off for the last ``close_mosaic`` epochs, the loss sigmas of this epoch."""
+    seed_everything(config.seed + epoch)
+    train_set.reseed(config.seed + epoch)
+    dist.set_epoch(loader, config.seed + epoch)
+    if config.close_mosaic and epoch >= config.epochs - config.close_mosaic:
+        train_set.augment.mosaic = 0.0
+    criterion.sigmas = torch.tensor(loss_sigmas(config, epoch), dtype=torch.float32)
+
+
+def apply_time_limit(config: TrainConfig, budget: TimeBudget, epoch: int, first_epoch: int,
+                     log: Callable[[str], Any]) -> None:
+    """Set ``config.epochs`` (which the schedule reads) to what fits the time limit now, the
+    same on every rank."""
+    fits = dist.broadcast_int(budget.epochs(epoch, first_epoch))
+    if fits != config.epochs:
+        config.epochs = fits
+        per_epoch = (time.time() - budget.started) / (epoch + 1 - first_epoch)
+        log(f"time limit {config.time_limit:g} min: training {config.epochs} epochs "
+            f"({per_epoch:.0f} s each)")
+
+
+def prepare_model(config: TrainConfig, checkpoint: dict[str, Any] | None,
+                  train_set: TeaShootDataset, device: torch.device,
+                  log: Callable[[str], Any]) -> tuple[YOLOPose, Progress]:
+    """The network on ``device`` (channels-last) and where its training stands: restored from
+    a resumed run's ``checkpoint``, or new with anchors fitted to the training boxes."""
+    model = build_model(config)
+    state = Progress()
+    if checkpoint is not None:
+        model.load_state_dict(checkpoint["train_state"]["model"])
+        saved = checkpoint["train_state"]
+        state = Progress(checkpoint["epoch"] + 1, saved["best_fitness"],
+                         saved.get("stale_epochs", 0))
+    elif config.autoanchor:
+        anchors, report = check_anchors(model.anchors, train_set, config.imgsz,
+                                        config.anchor_t, seed=config.seed,
+                                        bpr_threshold=config.anchor_bpr)
+        log(report["message"])
+        model.set_anchors(anchors)
+    # channels-last: oneDNN's fast layout on a CPU, the usual one on a GPU
+    model.to(device, memory_format=torch.channels_last)
+    return model, state
+
+
+def restore_optimisation(checkpoint: dict[str, Any], optimizer: torch.optim.Optimizer,
+                         ema: ModelEMA | None) -> None:
+    """The optimiser's and the EMA's state of a resumed run."""
+    optimizer.load_state_dict(checkpoint["train_state"]["optimizer"])
+    if ema is not None:
+        ema.model.load_state_dict(checkpoint["model_state"])
+        ema.updates = checkpoint["train_state"]["ema_updates"]
+
+
+def build_loaders(config: TrainConfig, train_set: TeaShootDataset,
+                  val_set: TeaShootDataset | None, is_main: bool
+                  ) -> tuple[DataLoader, DataLoader | None, list[torch.Tensor]]:
+    """The training loader (a distributed sampler under torchrun), the val loader (rank 0) and
+    the unaugmented training batches that ``precise_bn`` recomputes BatchNorm statistics on."""
+    sampler = dist.sampler(train_set, shuffle=True, seed=config.seed)
+    loader = build_dataloader(train_set, config.batch, shuffle=sampler is None,
+                              workers=config.workers, seed=config.seed, drop_last=False,
+                              sampler=sampler)
+    val_loader = (build_dataloader(val_set, config.batch, workers=config.workers)
+                  if val_set is not None and is_main else None)
+    bn_batches = cached_batches(build_dataloader(
+        TeaShootDataset(config.data, "train", config.imgsz, False, cache=config.cache),
+        config.batch, workers=config.workers), config.precise_bn) if is_main else []
+    return loader, val_loader, bn_batches
+
+
+def validate(model: nn.Module, val_loader: Any, bn_batches: list[torch.Tensor],
+             config: TrainConfig, device: torch.device, sigmas: Any,
+             progress: bool) -> dict[str, Any]:
+    """BatchNorm statistics recomputed (``precise_bn``), then the val metrics ({} without a
+    val split)."""
+    if config.precise_bn:
+        recompute_bn_statistics(model, (b.to(device).float().div_(255) for b in bn_batches),
+                                config.precise_bn)
+    if val_loader is None:
+        return {}
+    return evaluate(model, val_loader, device, conf=config.val_conf, iou=config.val_iou,
+                    max_det=config.max_det, sigmas=sigmas, progress=progress)
+
+
+def save_epoch(weights_dir: Path, eval_model: nn.Module, model: nn.Module,
+               optimizer: torch.optim.Optimizer, ema: ModelEMA | None, config: TrainConfig,
+               metrics: dict[str, Any], epoch: int, progress: Progress, budget: TimeBudget,
+               improved: bool) -> dict[str, Any]:
+    """last.pt after every epoch, best.pt when it improved (both atomic); the state saved."""
+    state = checkpoint_dict(
+        eval_model, config.imgsz, config.to_dict(), metrics, epoch=epoch,
+        train_state={"model": unwrap(model).state_dict(), "optimizer": optimizer.state_dict(),
+                     "ema_updates": ema.updates if ema is not None else 0,
+                     "best_fitness": progress.best_fitness,
+                     "stale_epochs": progress.stale_epochs, "elapsed_s": budget.elapsed_s(),
+                     "epoch_bound": budget.bound})
+    save_checkpoint(weights_dir / "last.pt", state)
+    if improved and metrics:  # best.pt is for inference: no optimiser or raw weights
+        save_checkpoint(weights_dir / "best.pt", inference_state(state))
+    return state
+
+
 def fit(config: TrainConfig, progress: bool = True) -> Path:
     """Train as ``config`` says; returns the run folder."""
     checkpoint = None
@@ -248,151 +328,68 @@ def fit(config: TrainConfig, progress: bool = True) -> Path:
         weights_dir.mkdir(parents=True, exist_ok=True)
         config.save(run_dir / "config.yaml")
 
+    # build: data, model (anchors), optimiser, EMA, loss, loaders, schedule
     device = select_device(config.device)
     seed_everything(config.seed)
-    train_set = TeaShootDataset(config.data, "train", config.imgsz, augment_config(config),
-                                cache=config.cache, seed=config.seed)
-    val_set = None
-    if config.val and train_set.info.splits.get("val") and any(
-            train_set.info.image_dir("val").iterdir()):
-        val_set = TeaShootDataset(config.data, "val", config.imgsz, False, cache=config.cache)
-
-    model = build_model(config)
-    start_epoch, best_fitness = 0, -1.0
-    if checkpoint is not None:
-        model.load_state_dict(checkpoint["train_state"]["model"])
-        start_epoch = checkpoint["epoch"] + 1
-        best_fitness = checkpoint["train_state"]["best_fitness"]
-    elif config.autoanchor:
-        anchors, report = check_anchors(model.anchors, train_set, config.imgsz,
-                                        config.anchor_t, seed=config.seed,
-                                        bpr_threshold=config.anchor_bpr)
-        log(report["message"])
-        model.set_anchors(anchors)
-    # channels-last: 1.15x faster training steps on a CPU (oneDNN), the usual layout on a GPU
-    model.to(device, memory_format=torch.channels_last)
-
+    train_set, val_set = build_datasets(config)
+    model, state = prepare_model(config, checkpoint, train_set, device, log)
     accumulate = max(round(config.nbs / (config.batch * dist.world_size())), 1)
     if config.optimizer.lower() == "auto":
-        images_per_step = max(config.batch * dist.world_size(), config.nbs)
-        steps = math.ceil(len(train_set) / images_per_step) * config.epochs
-        # With a time limit, `epochs` is only a bound and the run counts as short: the demo's
-        # bound of 300 epochs at batch 8 would count 14400 steps, and SGD learns nothing in 5 min.
-        counted = 0 if config.time_limit else steps
-        config = resolve_optimizer(config, counted)
-        length = f"{steps} steps" if counted else f"a run of {config.time_limit:g} minutes"
-        log(f"optimizer auto: {config.optimizer} lr0 {config.lr0:g} momentum "
-            f"{config.momentum:g} for {length}")
+        config = choose_optimizer(config, len(train_set), log)
         if is_main:
             config.save(run_dir / "config.yaml")
     optimizer = build_optimizer(model, config, accumulate)
     ema = ModelEMA(model, tau=config.ema_tau) if config.ema else None
     if checkpoint is not None:
-        optimizer.load_state_dict(checkpoint["train_state"]["optimizer"])
-        if ema is not None:
-            ema.model.load_state_dict(checkpoint["model_state"])
-            ema.updates = checkpoint["train_state"]["ema_updates"]
-    criterion = build_criterion(model, config)
+        restore_optimisation(checkpoint, optimizer, ema)
+    criterion = training_criterion(model, config.loss, config.imgsz, config.gain_scaling)
     train_model = dist.wrap(model, device)
     scaler = torch.amp.GradScaler("cuda") if device.type == "cuda" and config.amp else None
-
-    sampler = dist.sampler(train_set, shuffle=True, seed=config.seed)
-    loader = build_dataloader(train_set, config.batch, shuffle=sampler is None,
-                              workers=config.workers, seed=config.seed, drop_last=False,
-                              sampler=sampler)
-    val_loader = (build_dataloader(val_set, config.batch, workers=config.workers)
-                  if val_set is not None and is_main else None)
-    bn_batches = cached_batches(build_dataloader(
-        TeaShootDataset(config.data, "train", config.imgsz, False, cache=config.cache),
-        config.batch, workers=config.workers), config.precise_bn) if is_main else []
+    loader, val_loader, bn_batches = build_loaders(config, train_set, val_set, is_main)
     schedule = Schedule(optimizer, config, accumulate, warmup_iterations(config, len(loader)))
     grad_groups = gradient_groups(model)
     sigmas = train_set.info.eval_oks_sigmas
-    stale = 0 if checkpoint is None else checkpoint["train_state"].get("stale_epochs", 0)
+    saved = checkpoint["train_state"] if checkpoint is not None else {}
+    # A time-limited run re-estimates config.epochs (which the schedule reads) every epoch.
+    budget = TimeBudget(config.time_limit, int(saved.get("epoch_bound", config.epochs)),
+                        saved.get("elapsed_s", 0.0))
+    run_log = RunLog(run_dir)
 
-    fit_started = last_plot = time.time()
-    # seconds of the time limit used by the run this one resumes (fit_started counts the rest)
-    spent_before = 0.0 if checkpoint is None else checkpoint["train_state"].get("elapsed_s", 0.0)
-    plot_cost = 0.0
-    # A time-limited run re-estimates config.epochs (which the schedule reads) every epoch,
-    # never beyond the epochs asked for; a resumed run keeps that bound, not its last estimate.
-    requested_epochs = config.epochs if checkpoint is None else int(
-        checkpoint["train_state"].get("epoch_bound", config.epochs))
-    state = None
+    # loop: train an epoch, validate, save, log
+    last = None
     with interrupt_hint(weights_dir / "last.pt", log):
-        for epoch in range(start_epoch, requested_epochs):
+        for epoch in range(state.start_epoch, budget.bound):
             started = time.time()
-            seed_everything(config.seed + epoch)
-            train_set.reseed(config.seed + epoch)
-            dist.set_epoch(loader, config.seed + epoch)
-            if config.close_mosaic and epoch >= config.epochs - config.close_mosaic:
-                train_set.augment.mosaic = 0.0
-            criterion.sigmas = torch.tensor(loss_sigmas(config, epoch), dtype=torch.float32)
+            begin_epoch(config, epoch, train_set, loader, criterion)
             losses = train_one_epoch(
                 train_model, criterion, loader, optimizer, device, epoch, ema=ema,
                 schedule=lambda i, e=epoch: schedule(e, i), scaler=scaler, bf16=config.bf16,
                 amp=config.amp, clip_grad=config.clip_grad, first_iteration=epoch * len(loader),
                 grad_groups=grad_groups, progress=progress and is_main, log=log)
-            if config.time_limit:  # re-estimated each epoch (saved with the checkpoint)
-                ran_s = time.time() - fit_started
-                per_epoch = ran_s / (epoch + 1 - start_epoch)
-                left_s = config.time_limit * 60 - spent_before - ran_s
-                fits = epoch + 1 + epochs_within(left_s / 60, per_epoch, at_least=0)
-                fits = dist.broadcast_int(min(requested_epochs, fits))
-                if fits != config.epochs:
-                    config.epochs = fits
-                    log(f"time limit {config.time_limit:g} min: training {config.epochs} epochs "
-                        f"({per_epoch:.0f} s each)")
+            if config.time_limit:
+                apply_time_limit(config, budget, epoch, state.start_epoch, log)
             stop = False
             if is_main:
                 eval_model = ema.model if ema is not None else unwrap(model)
-                if config.precise_bn:
-                    recompute_bn_statistics(
-                        eval_model, (b.to(device).float().div_(255) for b in bn_batches),
-                        config.precise_bn)
-                metrics = {}
-                if val_loader is not None:
-                    metrics = evaluate(eval_model, val_loader, device, conf=config.val_conf,
-                                       iou=config.val_iou, max_det=config.max_det, sigmas=sigmas,
-                                       progress=progress)
-                # Without validation every epoch counts as the best so far: best.pt is the latest,
-                # written once at the end (see below) instead of after every epoch.
-                score = fitness(metrics) if metrics else float(epoch)
-                improved = score > best_fitness
-                best_fitness = max(best_fitness, score)
-                stale = 0 if improved else stale + 1
-                state = checkpoint_dict(
-                    eval_model, config.imgsz, config.to_dict(), metrics, epoch=epoch,
-                    train_state={"model": unwrap(model).state_dict(),
-                                 "optimizer": optimizer.state_dict(),
-                                 "ema_updates": ema.updates if ema is not None else 0,
-                                 "best_fitness": best_fitness, "stale_epochs": stale,
-                                 "elapsed_s": spent_before + time.time() - fit_started,
-                                 "epoch_bound": requested_epochs})
-                save_checkpoint(weights_dir / "last.pt", state)
-                if improved and metrics:  # best.pt is for inference: no optimiser or raw weights
-                    save_checkpoint(weights_dir / "best.pt", inference_state(state))
-                row = {"epoch": epoch, **{_column(k): round(v, 5) for k, v in losses.items()},
-                       **metric_columns(metrics),
-                       "lr": optimizer.param_groups[0]["lr"], "fitness": round(fitness(metrics), 5),
-                       "seconds": round(time.time() - started, 1)}
-                _write_results(run_dir / "results.csv", row)
-                if plot_due(time.time() - last_plot, plot_cost):
-                    plot_started = time.time()
-                    plot_results(run_dir / "results.csv", run_dir / "results.png")
-                    last_plot = time.time()
-                    plot_cost = last_plot - plot_started
-                log(_epoch_line(row))
-                if config.patience and stale >= config.patience:
-                    log(f"no improvement for {stale} epochs (patience {config.patience}); stopping")
+                metrics = validate(eval_model, val_loader, bn_batches, config, device, sigmas,
+                                   progress)
+                improved = state.record(metrics, epoch)
+                last = save_epoch(weights_dir, eval_model, model, optimizer, ema, config,
+                                  metrics, epoch, state, budget, improved)
+                log(run_log.add(epoch, losses, metrics, optimizer.param_groups[0]["lr"],
+                                fitness(metrics), time.time() - started))
+                if config.patience and state.stale_epochs >= config.patience:
+                    log(f"no improvement for {state.stale_epochs} epochs (patience "
+                        f"{config.patience}); stopping")
                     stop = True
             stop = stop or epoch + 1 >= config.epochs
             if dist.broadcast_flag(stop):
                 break
-    if is_main and state is not None:
-        plot_results(run_dir / "results.csv", run_dir / "results.png")
-        if not state["metrics"]:
-            save_checkpoint(weights_dir / "best.pt", inference_state(state))
+
+    # save: the final plot, and best.pt of a run without validation
+    if is_main and last is not None:
+        run_log.close()
+        if not last["metrics"]:
+            save_checkpoint(weights_dir / "best.pt", inference_state(last))
     dist.cleanup()
     return run_dir
-

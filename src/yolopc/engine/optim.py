@@ -4,15 +4,13 @@
 with ``lr0 = AUTO_ADAMW_LR``, betas (0.9, 0.999) and no bias warm-up for runs of fewer than
 ``AUTO_SGD_STEPS`` optimiser steps, and YOLOv7's SGD (lr 0.01, Nesterov momentum 0.937) for
 longer ones. A run with a time limit (``time_limit``, ``yolopc demo``) counts as short: its
-``epochs`` is only a bound (name ``optimizer=SGD`` for a long one). Measured in
-``docs/learning.md``: on a short CPU run, YOLOv7's SGD barely moves a network whose gradients
-are dominated by the backbone, and yolo-pc-n learns faster at
-``AUTO_ADAMW_LR`` than at Ultralytics' ``0.002 * 5 / (4 + nc)`` (0.00167 for two classes;
-``optimizer=AdamW lr0=0.00167 momentum=0.9 warmup_bias_lr=0`` gives Ultralytics' rule).
+``epochs`` is only a bound (name ``optimizer=SGD`` for a long one).
+``optimizer=AdamW lr0=0.00167 momentum=0.9 warmup_bias_lr=0`` gives Ultralytics' own rule for
+two classes (``0.002 * 5 / (4 + nc)``).
 
 The rate decays from ``lr0`` to ``lr0 * lrf`` (linear or cosine) by epoch, also in a run with
-a time limit, whose epoch count is re-estimated as it goes: a decay by the share of the budget
-spent, every iteration, learned less in 5 minutes (``docs/learning.md``, R19).
+a time limit, whose epoch count is re-estimated as it goes. Why these defaults:
+docs/learning.md.
 
 Warm-up (YOLOv5 / Ultralytics): over the first ``warmup_epochs`` (never the last epoch) the
 learning rate of weights rises from 0 and that of biases falls from ``warmup_bias_lr`` to
@@ -35,7 +33,7 @@ from yolopc.config import TrainConfig
 AUTO_SGD_STEPS = 10_000
 """With ``optimizer=auto``, runs of at least this many optimiser steps use SGD."""
 AUTO_ADAMW_LR = 0.004
-"""AdamW's learning rate with ``optimizer=auto`` (ladder rung R11 of ``docs/learning.md``)."""
+"""AdamW's learning rate with ``optimizer=auto``."""
 
 
 def resolve_optimizer(config: TrainConfig, steps: int) -> TrainConfig:

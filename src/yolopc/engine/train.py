@@ -37,6 +37,30 @@ def gradient_norms(groups: dict[str, list[torch.Tensor]]) -> dict[str, float]:
     return norms
 
 
+def optimizer_step(model: nn.Module, optimizer: torch.optim.Optimizer,
+                   scaler: torch.amp.GradScaler | None, clip_grad: float,
+                   grad_groups: dict[str, list[torch.Tensor]] | None) -> dict[str, float]:
+    """One optimiser step on the accumulated gradients, clipped to ``clip_grad`` (L2 norm);
+    returns the pre-clipping norms: ``grad/total`` and ``grad/NAME`` per group."""
+    if scaler is not None:
+        scaler.unscale_(optimizer)
+    norms = ({f"grad/{k}": v for k, v in gradient_norms(grad_groups).items()}
+             if grad_groups else {})
+    norms["grad/total"] = float(torch.nn.utils.clip_grad_norm_(model.parameters(), clip_grad))
+    if scaler is not None:
+        scaler.step(optimizer)
+        scaler.update()
+    else:
+        optimizer.step()
+    optimizer.zero_grad(set_to_none=True)
+    return norms
+
+
+def _add(sums: dict[str, float], values: dict[str, Any]) -> None:
+    for name, value in values.items():
+        sums[name] = sums.get(name, 0.0) + float(value)
+
+
 def train_one_epoch(
     model: nn.Module,
     criterion: Callable[[list[torch.Tensor], dict], tuple[torch.Tensor, dict]],
@@ -100,30 +124,14 @@ def train_one_epoch(
             loss.backward()
         pending += 1
         if pending >= accumulate or i + 1 == len(loader):
-            if scaler is not None:
-                scaler.unscale_(optimizer)
-            norms = ({f"grad/{k}": v for k, v in gradient_norms(grad_groups).items()}
-                     if grad_groups else {})
-            norms["grad/total"] = float(torch.nn.utils.clip_grad_norm_(model.parameters(),
-                                                                       clip_grad))
-            for name, value in norms.items():
-                step_sums[name] = step_sums.get(name, 0.0) + value
-            if scaler is not None:
-                scaler.step(optimizer)
-                scaler.update()
-            else:
-                optimizer.step()
-            optimizer.zero_grad(set_to_none=True)
+            _add(step_sums, optimizer_step(model, optimizer, scaler, clip_grad, grad_groups))
             steps += 1
             pending = 0
             if ema is not None:
                 ema.update(model)
         counted += 1
-        for name, value in getattr(criterion, "last_stats", {}).items():
-            batch_sums[name] = batch_sums.get(name, 0.0) + float(value)
-        items = {**items, "loss": sum(float(v) for v in items.values())}
-        for name, value in items.items():
-            sums[name] = sums.get(name, 0.0) + float(value)
+        _add(batch_sums, getattr(criterion, "last_stats", {}))
+        _add(sums, {**items, "loss": sum(float(v) for v in items.values())})
         bar.set_postfix({name: f"{value / counted:.3f}" for name, value in sums.items()})
     means = {name: value / max(counted, 1) for name, value in sums.items()}
     means["skipped_batches"] = float(skipped)

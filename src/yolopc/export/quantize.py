@@ -9,31 +9,24 @@ activations, concatenations and pooling become int8 (QDQ format: per-channel int
 uint8 activations, ranges from the calibration images, by default by entropy: the range that
 loses the least of each tensor's histogram, clipping rare outliers).
 
-The weights use 7 of their 8 bits by default (``reduce_range``). On x86 CPUs without VNNI
-(AVX2, AVX-512 without VNNI) ONNX Runtime multiplies uint8 activations by int8 weights with
-``vpmaddubsw``, which adds two products into a saturating int16: full-range weights overflow
-it, and on the ladder's test split that cost R17's three seeds 3 to 11 points of box AP50
-(0.540 / 0.562 / 0.578 against float 0.610 / 0.675 / 0.610); with 7-bit weights they kept
-0.601 / 0.654 / 0.609. CPUs with VNNI (and ARM) do not saturate; ``reduce_range=False``
-(``--int8-full-range``) gives them the eighth bit.
+The weights use 7 of their 8 bits by default (``reduce_range``): on x86 CPUs without VNNI
+ONNX Runtime multiplies uint8 activations by int8 weights with ``vpmaddubsw``, which adds two
+products into a saturating int16 that full-range weights overflow. CPUs with VNNI (and ARM) do
+not saturate; ``reduce_range=False`` (``--int8-full-range``) gives them the eighth bit.
 
 These parts stay float32, where 8 bits of one range per tensor cannot hold what they compute:
 
 - the decoding at the end (grid offsets, anchors, pixels), so boxes and keypoints keep their
   pixel precision;
 - the head (its keypoint towers and output convolutions, whose one output mixes box,
-  objectness, class and keypoint logits of very different ranges): a few small convolutions,
-  and quantised they cost the keypoints most (APK 25.3 instead of 30.8 on the ladder's test
-  split, float 34.1);
+  objectness, class and keypoint logits of very different ranges);
 - the DSConv sampling arithmetic (snake coordinates, gathers and interpolation): only the
   snake's convolutions are quantised;
 - by default the neck (``float_modules``; ``()`` quantises it too): its activations have the
-  widest and least predictable ranges. On the ladder's test split it gave back R17 seed 0 at
-  320 px 0.607 of float 0.610 box AP50 (0.581 with the neck in int8; seeds 1 and 2 and R16 the
-  same either way), and at 640 px, a size R17 was not trained at, 0.347 of 0.360 (0.076), for
-  some of int8's speed (its network 1.09x float's speed at 320 px instead of 1.21x).
+  widest and least predictable ranges.
 
 ``float_modules`` names network modules (``neck``, ``backbone.stem``, ``backbone.stages.0``).
+What each choice costs in accuracy and gains in speed is measured in docs/int8.md.
 
 The output layout and metadata are those of the float model, with ``precision`` and
 ``quantization`` added.
@@ -41,14 +34,20 @@ The output layout and metadata are those of the float model, with ``precision`` 
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
+import logging
 import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from onnxruntime.quantization import CalibrationDataReader, CalibrationMethod
+
+from yolopc.progress import progress_bar
 
 CALIBRATION_IMAGES = 64
 """Default number of calibration images."""
@@ -142,10 +141,16 @@ class _Calibration(CalibrationDataReader):
     """ONNX Runtime's ``CalibrationDataReader``: batches of letterboxed images of one split,
     read in ranges of batches (``set_range``) so that calibration can go chunk by chunk."""
 
-    def __init__(self, dataset: Any, indices: list[int], batch: int, input_name: str) -> None:
+    def __init__(self, dataset: Any, indices: list[int], batch: int, input_name: str,
+                 progress: bool = True) -> None:
         self.dataset, self.indices, self.batch = dataset, indices, batch
         self.input_name = input_name
         self.set_range(0, len(self))
+        self.bar = progress_bar(total=len(indices), enabled=progress, desc="calibrating",
+                                unit="image")
+
+    def close(self) -> None:
+        self.bar.close()
 
     def __len__(self) -> int:
         """The number of batches."""
@@ -162,6 +167,7 @@ class _Calibration(CalibrationDataReader):
         chosen = self.indices[start : start + self.batch]
         self.position += 1
         images = [self.dataset[i]["image"].numpy() for i in chosen]
+        self.bar.update(len(images))
         while len(images) < self.batch:  # a static batch larger than the last chunk
             images.append(np.zeros_like(images[0]))
         return {self.input_name: np.stack(images).astype(np.float32)}
@@ -182,6 +188,7 @@ def quantize_onnx(
     method: str = "entropy",
     reduce_range: bool = True,
     float_modules: tuple[str, ...] | list[str] = FLOAT_MODULES,
+    progress: bool = True,
 ) -> Path:
     """Write an int8 copy of the yolopc ONNX file ``float_path``, calibrated on ``data``.
 
@@ -194,16 +201,13 @@ def quantize_onnx(
         split: the split to calibrate on (``train`` by default: never the test split you
             then judge the model on).
         method: how activation ranges are read from the calibration images: ``entropy`` (the
-            default), ``percentile`` (their 99.99th) or ``minmax``. On the ladder's test split
-            (7-bit weights, 64 images) entropy kept box AP50 of R17's three seeds within -0.03
-            to +0.015 of float and pose AP50 within 0.01, where the percentile lost up to 0.02
-            of each, and R16 0.576 of its float 0.625, where the percentile left 0.362 (0.598
-            with 16 images: the percentile's ranges depend on how many images it sees).
+            default), ``percentile`` (their 99.99th) or ``minmax``.
         reduce_range: 7-bit weights (the default), which x86 CPUs without VNNI need to
             multiply without saturating (module docstring); False for 8-bit weights on CPUs
             with VNNI or ARM.
         float_modules: network modules left float besides the head (module docstring;
             default the neck, ``()`` for none).
+        progress: a progress bar over the calibration images (on a terminal).
 
     Returns:
         ``out`` as a Path, written atomically.
@@ -213,8 +217,6 @@ def quantize_onnx(
             when they hold no images.
     """
     import onnx
-    from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
-    from onnxruntime.quantization.shape_inference import quant_pre_process
 
     from yolopc.data.dataset import TeaShootDataset
     from yolopc.inference.onnx_runtime import OnnxPoseModel
@@ -230,30 +232,13 @@ def quantize_onnx(
     out = Path(out) if out is not None else int8_path(float_path)
     dataset = TeaShootDataset(data, split, model.imgsz)
     indices = calibration_indices(images, len(dataset))
-    reader = _Calibration(dataset, indices, model.batch or 1, model.input_name)
+    reader = _Calibration(dataset, indices, model.batch or 1, model.input_name, progress)
 
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out.parent, prefix=".quantize-") as tmp:
-        prepared = Path(tmp) / "prepared.onnx"
-        quant_pre_process(str(float_path), str(prepared), skip_symbolic_shape=True)
-        graph = onnx.load(str(prepared), load_external_data=False).graph
-        try:
-            network = quantized_nodes(list(graph.node), tuple(float_modules))
-        except ValueError as error:
-            raise ValueError(f"{float_path}: {error}") from None
-        if not network:
-            raise ValueError(f"{float_path}: no network nodes named {NETWORK_PREFIX}...; export "
-                             "it with `yolopc export`")
         quantized = Path(tmp) / "quantized.onnx"
-        quantize_static(
-            str(prepared), str(quantized), reader, quant_format=QuantFormat.QDQ,
-            per_channel=True, reduce_range=reduce_range,
-            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-            calibrate_method=CALIBRATION_METHODS[method],
-            nodes_to_quantize=network,
-            extra_options={"CalibStridedMinMax": chunk_size(len(reader)),
-                           **({"CalibPercentile": 99.99} if method == "percentile" else {})},
-        )
+        _quantize(float_path, Path(tmp), quantized, reader, method, reduce_range,
+                  tuple(float_modules))
         proto = onnx.load(str(quantized))
         _set_metadata(proto, {
             "precision": "int8",
@@ -269,6 +254,62 @@ def quantize_onnx(
         onnx.save(proto, str(quantized))
         os.replace(quantized, out)
     return out
+
+
+class _QuantiserNotes(logging.Filter):
+    """Drops the quantiser's notes below ERROR (one warning per weight without a channel axis)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        inside = "/onnxruntime/quantization/" in record.pathname.replace("\\", "/")
+        return record.levelno >= logging.ERROR or not inside
+
+
+@contextlib.contextmanager
+def quiet_quantiser() -> Iterator[None]:
+    """ONNX Runtime's calibration prints a line per chunk ("Collecting tensor data...") and
+    its quantiser logs warnings through the root logger; within this block neither reaches
+    the terminal (errors still do). The root logger is left as it was: no handler is added
+    to it for good (as ``logging.warning``'s ``basicConfig`` would)."""
+    root, notes, placeholder = logging.getLogger(), _QuantiserNotes(), logging.NullHandler()
+    root.addFilter(notes)
+    root.addHandler(placeholder)
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            yield
+    finally:
+        root.removeHandler(placeholder)
+        root.removeFilter(notes)
+
+
+def _quantize(float_path: Path, tmp: Path, quantized: Path, reader: _Calibration, method: str,
+              reduce_range: bool, float_modules: tuple[str, ...]) -> None:
+    """ONNX Runtime's pre-processing and static QDQ quantisation of the network nodes of
+    ``float_path`` (not the decoding, the head or ``float_modules``) into ``quantized``."""
+    import onnx
+    from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    prepared = tmp / "prepared.onnx"
+    quant_pre_process(str(float_path), str(prepared), skip_symbolic_shape=True)
+    graph = onnx.load(str(prepared), load_external_data=False).graph
+    try:
+        network = quantized_nodes(list(graph.node), float_modules)
+    except ValueError as error:
+        raise ValueError(f"{float_path}: {error}") from None
+    if not network:
+        raise ValueError(f"{float_path}: no network nodes named {NETWORK_PREFIX}...; export "
+                         "it with `yolopc export`")
+    with quiet_quantiser():
+        quantize_static(
+            str(prepared), str(quantized), reader, quant_format=QuantFormat.QDQ,
+            per_channel=True, reduce_range=reduce_range,
+            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+            calibrate_method=CALIBRATION_METHODS[method],
+            nodes_to_quantize=network,
+            extra_options={"CalibStridedMinMax": chunk_size(len(reader)),
+                           **({"CalibPercentile": 99.99} if method == "percentile" else {})},
+        )
+    reader.close()
 
 
 def _set_metadata(proto: Any, values: dict[str, str]) -> None:

@@ -5,16 +5,16 @@
     ...     print(result.to_json())
 
 Each frame is letterboxed exactly as the training loader does (resize the long side to
-``imgsz``, centre on a grey square), batches of frames go through the network together, the
-numpy post-processing of :mod:`yolopc.inference.nms` keeps the shoots, and they are mapped back
-to the frame's own pixels. Two backends give the same decoded array ``(B, N, 5 + C + 3K)``:
+``imgsz``, centre on a grey square), batches of frames go through the network together, and
+the post-processing of :mod:`yolopc.inference.postprocess` (the one ``yolopc val`` runs too)
+keeps the shoots and maps them back to the frame's own pixels. Two backends give the same
+decoded array ``(B, N, 5 + C + 3K)``:
 :class:`TorchBackend` (a checkpoint) and ``OnnxPoseModel`` (an exported ``.onnx``, which needs
 only numpy and onnxruntime). Nothing here imports torch unless the torch backend is chosen.
 """
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, Protocol
@@ -22,13 +22,13 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
+from yolopc import schema
+from yolopc.data.depth_maps import find_depth, read_depth
 from yolopc.data.formats import Shoots
-from yolopc.data.imageio import read_depth_map
 from yolopc.data.transforms import pad_to_square, resize_long_side
-from yolopc.inference.nms import FUSE_KEYPOINTS, postprocess_image, scale_shoots
+from yolopc.inference.postprocess import FUSE_KEYPOINTS, postprocess_image, scale_to_original
 from yolopc.inference.results import Results
 from yolopc.inference.sources import Frame, Source, iter_frames
-from yolopc.pose.depth import check_intrinsics
 
 
 class Backend(Protocol):
@@ -48,8 +48,7 @@ times it against fp32 once and keeps the faster."""
 
 class TorchBackend:
     """A yolopc network in eval mode, fused (implicit layers and BatchNorm folded), its
-    weights and inputs in channels-last memory layout (oneDNN's fast path on a CPU: 1.4x at
-    320 px for ``yolo-pc-n`` on 2 threads).
+    weights and inputs in channels-last memory layout (oneDNN's fast path on a CPU).
 
     dtype: ``fp32``; ``bf16`` (CPUs with AVX-512 BF16 or AMX, and GPUs); ``fp16`` (GPUs);
     ``half``: fp16 on a GPU, bf16 on a CPU; or ``auto``: fp32 and the half type the device runs
@@ -69,7 +68,7 @@ class TorchBackend:
 
         import torch
 
-        from yolopc.engine.fit import select_device
+        from yolopc.device import select_device
         from yolopc.export.onnx import DecodedOutput
 
         if dtype not in DTYPES:
@@ -163,8 +162,8 @@ def set_input_size(backend: Backend, imgsz: int | None, source: str | Path) -> N
     if not backend.dynamic:
         raise ValueError(f"{source}: a static ONNX model runs at {backend.imgsz} px only; "
                          "export it with --dynamic or drop --imgsz")
-    if imgsz % 64:
-        raise ValueError(f"imgsz {imgsz}: must be a multiple of 64")
+    if schema.imgsz_problem(imgsz):
+        raise ValueError(schema.imgsz_problem(imgsz))
     backend.imgsz = imgsz
 
 
@@ -195,14 +194,15 @@ def load_backend(weights: str | Path, backend: str = "auto", device: str = "cpu"
         raise ValueError(f"unknown backend {backend!r}; choose torch or onnx")
     if weights.suffix.lower() == ".onnx":
         raise ValueError(f"{weights}: an ONNX file needs --backend onnx")
-    from yolopc.api import YOLOPC
+    import torch
+
+    from yolopc.models.checkpoint import load_checkpoint, model_from_checkpoint
 
     if threads:
-        import torch
-
         torch.set_num_threads(threads)
-    loaded = YOLOPC.load(weights)
-    return TorchBackend(loaded.model, loaded.imgsz, device, dtype=dtype)
+    checkpoint = load_checkpoint(weights)
+    model = model_from_checkpoint(checkpoint, source=str(weights))
+    return TorchBackend(model, int(checkpoint.get("imgsz", 640)), device, dtype=dtype)
 
 
 def letterbox_image(image: np.ndarray, imgsz: int) -> tuple[np.ndarray, tuple, tuple]:
@@ -213,45 +213,6 @@ def letterbox_image(image: np.ndarray, imgsz: int) -> tuple[np.ndarray, tuple, t
     return np.ascontiguousarray(rgb, np.float32) / 255.0, ratio, pad
 
 
-def read_depth(path: Path, image_size: tuple[int, int]) -> np.ndarray:
-    """A depth map (16-bit PNG in mm, or ``.npy``) whose (width, height) must be ``image_size``."""
-    depth = read_depth_map(path)
-    if (depth.shape[1], depth.shape[0]) != tuple(image_size):
-        raise ValueError(f"{path}: depth map is {depth.shape[1]}x{depth.shape[0]} but its image "
-                         f"is {image_size[0]}x{image_size[1]}")
-    return depth
-
-
-def find_depth(depth_dir: Path, image_path: Path) -> Path | None:
-    """The depth map of an image in ``depth_dir``: ``NAME_depth.png``, ``NAME_depth.npy``,
-    ``NAME.png`` or ``NAME.npy`` (``yolopc synth`` writes ``NAME_depth.png``)."""
-    stem = image_path.stem
-    for name in (f"{stem}_depth.png", f"{stem}_depth.npy", f"{stem}.png", f"{stem}.npy"):
-        candidate = depth_dir / name
-        if candidate.is_file() and candidate != image_path:
-            return candidate
-    return None
-
-
-def read_camera(path: str | Path) -> dict[str, Any]:
-    """Pinhole intrinsics from a JSON file with ``fx``, ``fy``, ``cx``, ``cy`` (pixels), checked
-    (:func:`~yolopc.pose.depth.check_intrinsics`); ``ValueError`` naming the file."""
-    path = Path(path)
-    try:
-        camera = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise ValueError(f"{path}: cannot read camera intrinsics ({error})") from None
-    except RecursionError:
-        raise ValueError(f"{path}: cannot read camera intrinsics (nested too deeply)") from None
-    if not isinstance(camera, dict):
-        raise ValueError(f"{path}: expected a JSON object with fx, fy, cx, cy")
-    try:
-        check_intrinsics(camera)
-    except ValueError as error:
-        raise ValueError(f"{path}: {error}") from None
-    return camera
-
-
 class Predictor:
     """Runs a backend over images and returns :class:`Results` in the images' own pixels.
 
@@ -259,12 +220,11 @@ class Predictor:
     missing for the pose; max_det: most shoots per image; batch: frames per forward pass;
     agnostic: NMS across grades, one grade per shoot (False: within each class);
     fuse_keypoints: candidates overlapping a shoot by more than this IoU vote on its keypoints
-    (:func:`yolopc.inference.nms.fused_keypoints`; default ``FUSE_KEYPOINTS``, 0: its own);
+    (:func:`yolopc.inference.postprocess.fused_keypoints`; default ``FUSE_KEYPOINTS``, 0: its own);
     keep_images: keep each image in its ``Results`` (for plotting). Without them, a JPEG file
-    at least twice the input size is decoded at 1/2, 1/4 or 1/8 scale (libjpeg's DCT scaling:
-    a 1280 x 960 photo for a 320 px model in 4.3 ms instead of 6 ms plus a 1.6 ms resize; on
-    the ladder's test split box AP50 0.636 against 0.635, APK 30.87 against 30.90,
-    ``benchmarks/reduced_decode.py``); results are in the file's own pixels either way.
+    at least twice the input size is decoded at 1/2, 1/4 or 1/8 scale (libjpeg's DCT scaling;
+    its cost in accuracy is measured by ``benchmarks/reduced_decode.py``); results are in the
+    file's own pixels either way.
     """
 
     def __init__(self, backend: Backend, conf: float = 0.25, iou: float = 0.45,
@@ -303,7 +263,7 @@ class Predictor:
                                        fuse_keypoints=self.fuse_keypoints)
             results.append(Results(
                 image=names[i] if names else f"array_{i}", width=width, height=height,
-                shoots=scale_shoots(shoots, ratio, pad, width, height), kpt_conf=self.kpt_conf,
+                shoots=scale_to_original(shoots, ratio, pad, width, height), kpt_conf=self.kpt_conf,
                 frame=frames[i] if frames else None,
                 depth=depths[i] if depths else None,
                 camera=dict(camera) if camera is not None else None,

@@ -25,9 +25,11 @@ from typing import Any
 import numpy as np
 
 from yolopc import schema
-from yolopc.inference.nms import RawShoots
+from yolopc.data.imageio import write_image
+from yolopc.detections import Detections
 from yolopc.pose.depth import shoot_3d
 from yolopc.pose.geometry import shoot_pose
+from yolopc.viz.draw import draw_predictions
 
 SCHEMA_PATH = Path(__file__).with_name("results.schema.json")
 LABELME_VERSION = "5.2.1"
@@ -48,7 +50,7 @@ class Results:
 
     image: the source's name (file path, or ``array`` / a caller's name);
     width, height: the original image's size, pixels; frame: video frame index or ``None``;
-    shoots: :class:`~yolopc.inference.nms.RawShoots` in original pixels;
+    shoots: :class:`~yolopc.detections.Detections` in original pixels;
     kpt_conf: keypoints below this confidence are reported but count as missing for the pose;
     depth / camera: optional (H, W) depth map in mm and pinhole intrinsics for 3D;
     original: the (H, W, 3) uint8 BGR image, kept for :meth:`plot` (may be ``None``).
@@ -57,7 +59,7 @@ class Results:
     image: str
     width: int
     height: int
-    shoots: RawShoots
+    shoots: Detections
     kpt_conf: float = 0.5
     frame: int | None = None
     depth: np.ndarray | None = field(default=None, repr=False)
@@ -133,17 +135,14 @@ class Results:
     def plot(self, image: np.ndarray | None = None, line_width: int | None = None) -> np.ndarray:
         """The image with every shoot drawn (boxes, keypoints, pose lines, angles): (H, W, 3)
         uint8 BGR. Uses the image the predictor read unless ``image`` is given."""
-        from yolopc.viz.draw import draw_predictions
-
         canvas = self.original if image is None else image
         if canvas is None:
             raise ValueError(f"{self.image}: no image kept to draw on; pass image=...")
-        return draw_predictions(canvas, self, line_width=line_width)
+        angles = [pose["overall_angle_deg"] for pose in self.poses()]
+        return draw_predictions(canvas, self.shoots, self.kpt_conf, angles, line_width)
 
     def save(self, path: str | Path) -> Path:
         """Write the annotated image to ``path`` (format from the suffix)."""
-        from yolopc.data.imageio import write_image
-
         write_image(Path(path), self.plot())
         return Path(path)
 

@@ -28,6 +28,7 @@ Everything is computed in float32, autocast or not, on the device of the raw out
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
@@ -38,6 +39,7 @@ from torch import Tensor
 
 from yolopc import schema
 from yolopc.losses.assigner import LevelAssignment, assign_targets
+from yolopc.losses.config import LOSS_FIELDS, LossConfig
 from yolopc.losses.iou import IOU_KINDS, bbox_iou
 from yolopc.losses.simota import simota_assign
 from yolopc.losses.task_aligned import task_aligned_assign
@@ -63,9 +65,10 @@ def default_balance(num_levels: int) -> list[float]:
 class PoseCriterion:
     """Raw head outputs and a batch of targets -> the training loss and its named parts.
 
-    The geometry comes from ``model``, or from ``anchors`` and ``strides`` when there is none.
-    The default gains are YOLOv7-pose's (``data/hyp.pose.yaml``: box 0.05, obj 0.7, cls 0.3,
-    kpt 0.10; its ``utils/loss.py`` scales the keypoint-visibility BCE by the cls gain, 0.3).
+    The geometry comes from ``model``, or from ``anchors`` and ``strides`` when there is none;
+    the gains, sigmas and assignment from ``loss`` (:class:`~yolopc.losses.config.LossConfig`,
+    whose defaults are the training defaults; ``YOLOV7_LOSS`` is YOLOv7-pose's), with any of its
+    fields given as keywords replacing it (``PoseCriterion(model, kpt_l1_weight=0)``).
 
     Args:
         model: a :class:`~yolopc.models.yolo_pose.YOLOPose` (not a DDP wrapper). Its
@@ -77,23 +80,22 @@ class PoseCriterion:
         num_classes, num_keypoints: ``nc`` and ``K``; the model's, else 2 and 6.
         box_loss: the box similarity, one of ``iou``, ``giou``, ``diou``, ``ciou``, ``eiou``;
             the model's ``config.box_loss``, else ``ciou``.
-        kpt_loss_sigmas: (K,) per-slot sigma of the OKS loss (docs/design.md section 4).
-        anchor_t: the assigner's anchor ratio threshold.
-        box_weight, obj_weight, cls_weight, kpt_weight, kpt_vis_weight: gain of each term.
-        kpt_l1_weight: gain of the optional L1 keypoint term; 0 (the default) leaves it out.
+        loss: the loss settings; ``LossConfig()`` when None.
         balance: (L,) objectness weight per level; :func:`default_balance` when None.
         class_keypoint_mask: (nc, K) whether each class owns each slot.
-        assigner: ``static``, YOLOv7-pose's rule (every cell near the centre with a fitting
-            anchor, on every level: :func:`~yolopc.losses.assigner.assign_targets`), or
-            ``simota``, YOLOv7's dynamic choice among those cells by the current predictions
+        loss_settings: :class:`LossConfig` fields replacing those of ``loss``. The assigners
+            (``loss.assigner``): ``static``, YOLOv7-pose's rule (every cell near the centre
+            with a fitting anchor, on every level:
+            :func:`~yolopc.losses.assigner.assign_targets`), ``simota``, YOLOv7's dynamic
+            choice among those cells by the current predictions
             (:func:`~yolopc.losses.simota.simota_assign`), or ``tal``, the task-aligned choice
             of TOOD and YOLOv8 among the cells that can reach each box centre, on every level
-            (:func:`~yolopc.losses.task_aligned.task_aligned_assign`).
-        obj_target: the objectness target of an assigned prediction: ``box``, the box loss's
-            similarity (YOLOv7: CIoU; for EIoU presets EIoU), or ``iou``, the plain IoU. EIoU's
-            width and height penalties make it negative for most early predictions (at
-            initialisation half the stride-8 and 95% of the stride-16 positives of
-            ``yolo-pc-n``), so with ``box`` those positives learn an objectness of 0.
+            (:func:`~yolopc.losses.task_aligned.task_aligned_assign`). The objectness target
+            (``loss.obj_target``): ``box``, the box loss's similarity (YOLOv7: CIoU; for EIoU
+            presets EIoU), or ``iou``, the plain IoU. EIoU's width and height penalties make it
+            negative for most early predictions (at initialisation half the stride-8 and 95%
+            of the stride-16 positives of ``yolo-pc-n``), so with ``box`` those positives learn
+            an objectness of 0.
 
     After each call, ``last_assignments`` holds the assignment of that batch, one
     :class:`~yolopc.losses.assigner.LevelAssignment` per level, and ``last_stats`` its counts:
@@ -103,25 +105,22 @@ class PoseCriterion:
     def __init__(
         self,
         model: YOLOPose | None = None,
+        loss: LossConfig | None = None,
         *,
         anchors: Tensor | None = None,
         strides: Sequence[float] | Tensor | None = None,
         num_classes: int | None = None,
         num_keypoints: int | None = None,
         box_loss: str | None = None,
-        kpt_loss_sigmas: Sequence[float] = schema.DEFAULT_KPT_LOSS_SIGMAS,
-        anchor_t: float = 4.0,
-        box_weight: float = 0.05,
-        obj_weight: float = 0.7,
-        cls_weight: float = 0.3,
-        kpt_weight: float = 0.10,
-        kpt_vis_weight: float = 0.3,
-        kpt_l1_weight: float = 0.0,
         balance: Sequence[float] | None = None,
         class_keypoint_mask: Sequence[Sequence[bool]] = schema.CLASS_KEYPOINT_MASK,
-        assigner: str = "static",
-        obj_target: str = "box",
+        **loss_settings: Any,
     ) -> None:
+        unknown = sorted(set(loss_settings) - set(LOSS_FIELDS))
+        if unknown:
+            raise TypeError(f"unknown loss settings {unknown}; LossConfig has {LOSS_FIELDS}")
+        loss = dataclasses.replace(loss or LossConfig(), **loss_settings)
+        self.loss = loss
         if (model is None) == (anchors is None or strides is None):
             raise ValueError("pass either a model or both anchors and strides")
         if model is not None:
@@ -144,7 +143,7 @@ class PoseCriterion:
             raise ValueError(
                 f"anchors must be ({num_levels}, A, 2), got {tuple(self._anchors.shape)}"
             )
-        self.sigmas = torch.tensor(kpt_loss_sigmas, dtype=torch.float32)
+        self.sigmas = torch.tensor(loss.kpt_loss_sigmas, dtype=torch.float32)
         self.owned = torch.tensor(class_keypoint_mask, dtype=torch.bool)
         nc, k = self.num_classes, self.num_keypoints
         if self.sigmas.shape != (k,) or self.owned.shape != (nc, k):
@@ -152,20 +151,20 @@ class PoseCriterion:
                 f"expected {k} sigmas and a ({nc}, {k}) class keypoint mask, got "
                 f"{tuple(self.sigmas.shape)} and {tuple(self.owned.shape)}"
             )
-        self.anchor_t = anchor_t
-        if assigner not in ASSIGNERS:
-            raise ValueError(f"unknown assigner {assigner!r}; choose one of {ASSIGNERS}")
-        self.assigner = assigner
-        if obj_target not in ("box", "iou"):
-            raise ValueError(f"obj_target {obj_target!r}: use box or iou")
-        self.obj_target = obj_target
+        self.anchor_t = loss.anchor_t
+        if loss.assigner not in ASSIGNERS:
+            raise ValueError(f"unknown assigner {loss.assigner!r}; choose one of {ASSIGNERS}")
+        self.assigner = loss.assigner
+        if loss.obj_target not in ("box", "iou"):
+            raise ValueError(f"obj_target {loss.obj_target!r}: use box or iou")
+        self.obj_target = loss.obj_target
         self.balance = list(balance) if balance is not None else default_balance(num_levels)
         if len(self.balance) != num_levels:
             raise ValueError(f"balance needs {num_levels} values, got {len(self.balance)}")
-        self.gains = {"box": box_weight, "obj": obj_weight, "cls": cls_weight, "kpt": kpt_weight,
-                      "kpt_vis": kpt_vis_weight}
-        if kpt_l1_weight > 0:
-            self.gains["kpt_l1"] = kpt_l1_weight
+        self.gains = {"box": loss.box_weight, "obj": loss.obj_weight, "cls": loss.cls_weight,
+                      "kpt": loss.kpt_weight, "kpt_vis": loss.kpt_vis_weight}
+        if loss.kpt_l1_weight > 0:
+            self.gains["kpt_l1"] = loss.kpt_l1_weight
         self.last_stats: dict[str, float] = {}
         self.last_assignments: list[LevelAssignment] = []
 
@@ -190,7 +189,7 @@ class PoseCriterion:
             ``(total, items)``: ``total`` the scalar float32 loss to back-propagate,
             ``batch_size * sum(items.values())``; ``items`` the weighted terms, detached
             float32 scalars: ``box``, ``obj``, ``cls``, ``kpt``, ``kpt_vis``, and ``kpt_l1``
-            when ``kpt_l1_weight > 0``.
+            when ``loss.kpt_l1_weight > 0``.
         """
         if len(raw) != len(self.strides):
             raise ValueError(f"expected {len(self.strides)} output levels, got {len(raw)}")
@@ -281,3 +280,12 @@ class PoseCriterion:
             l1 = offset.abs().sum(dim=-1) / (area.sqrt() + 1e-9)
             terms["kpt_l1"] = (l1 * labelled_f).sum() / labelled_f.sum().clamp(min=1)
         return terms, similarity
+
+
+def training_criterion(model: YOLOPose, loss: LossConfig, imgsz: int,
+                       gain_scaling: bool = False) -> PoseCriterion:
+    """The criterion that training builds for ``model``: ``loss``, with the gains scaled as
+    YOLOv7 scales them (:meth:`LossConfig.with_gain_scaling`) when ``gain_scaling``."""
+    if gain_scaling:
+        loss = loss.with_gain_scaling(len(model.strides), model.config.num_classes, imgsz)
+    return PoseCriterion(model, loss, box_loss=model.config.box_loss)

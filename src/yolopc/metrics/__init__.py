@@ -12,12 +12,13 @@ occlusion breakdowns, APK and NME need the matching itself. Definitions: docs/de
 - :mod:`~yolopc.metrics.keypoints`: OKS, normalised keypoint errors, APK and NME, the picking
   point's error, the keypoint layout's spread ratio and R^2
 - :mod:`~yolopc.metrics.matching`: IoU and the greedy COCO matching with its ignore rule
-- :mod:`~yolopc.metrics.detection`: :class:`Predictions`, AP, precision and recall of a set
+- :mod:`~yolopc.metrics.detection`: AP, precision and recall of a set
 - :mod:`~yolopc.metrics.confusion`: which grade each shoot was detected as
 - :mod:`~yolopc.metrics.breakdown`: :class:`Evaluator`, lighting and occlusion, tables
 - :mod:`~yolopc.metrics.coco_files`: COCO ground truth and results files
 """
 
+from yolopc.detections import Detections
 from yolopc.metrics.breakdown import (
     Evaluator,
     compute_metrics,
@@ -35,6 +36,7 @@ from yolopc.metrics.detection import Predictions
 __all__ = [
     "metrics_for_json",
     "Evaluator",
+    "Detections",
     "Predictions",
     "coco_results",
     "compute_metrics",

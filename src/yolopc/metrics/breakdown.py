@@ -27,7 +27,7 @@ from yolopc.metrics.confusion import MISSED, grade_confusion
 from yolopc.metrics.detection import (
     MAX_DETECTIONS,
     ClassCandidates,
-    Predictions,
+    Detections,
     evaluate_images,
     prepare_image,
     summarise,
@@ -49,7 +49,7 @@ class _Image:
     image_id: int | str
     lighting: str | None
     gt: Shoots
-    pred: Predictions
+    pred: Detections
     occlusion: np.ndarray  # (N,) occlusion level name of each ground truth
     candidates: list[ClassCandidates]
 
@@ -87,13 +87,13 @@ class Evaluator:
     def update(
         self,
         gt: Shoots,
-        pred: Predictions,
+        pred: Detections,
         image_id: int | str | None = None,
         lighting: str | None = None,
         depth_mm: np.ndarray | None = None,
         camera: Mapping[str, float] | None = None,
     ) -> None:
-        """Add one image: its ground truth and its detections (shapes in :class:`Predictions`).
+        """Add one image: its ground truth and its detections (shapes in :class:`Detections`).
 
         ``image_id`` defaults to the number of images added before; images are pooled in
         ascending id order (as pycocotools does), so ids must be all ints or all strings.
@@ -160,7 +160,7 @@ class Evaluator:
 
 def compute_metrics(
     ground_truth: Sequence[Shoots],
-    predictions: Sequence[Predictions],
+    predictions: Sequence[Detections],
     lighting: Sequence[str | None] | None = None,
     sigmas: Sequence[float] = schema.DEFAULT_EVAL_OKS_SIGMAS,
     max_detections: int = MAX_DETECTIONS,
@@ -178,7 +178,7 @@ def compute_metrics(
 
 def _picking_points_mm(
     gt: Shoots,
-    pred: Predictions,
+    pred: Detections,
     depth_mm: np.ndarray | None,
     camera: Mapping[str, float] | None,
     image_id: int | str,
@@ -216,10 +216,10 @@ def _checked_shoots(gt: Shoots, image_id: int | str) -> Shoots:
     return checked
 
 
-def _checked_predictions(pred: Predictions, image_id: int | str) -> Predictions:
+def _checked_predictions(pred: Detections, image_id: int | str) -> Detections:
     m = len(pred.classes)
     try:
-        checked = Predictions(
+        checked = Detections(
             np.asarray(pred.classes, np.int64).reshape(m),
             np.asarray(pred.scores, np.float64).reshape(m),
             np.asarray(pred.boxes, np.float64).reshape(m, 4),

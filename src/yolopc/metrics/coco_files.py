@@ -22,8 +22,9 @@ import numpy as np
 
 from yolopc import schema
 from yolopc.data.formats import Shoots, shoots_from_coco
+from yolopc.detections import Detections
 from yolopc.metrics.breakdown import LIGHTING_ORDER, Evaluator
-from yolopc.metrics.detection import MAX_DETECTIONS, OWNED, Predictions
+from yolopc.metrics.detection import MAX_DETECTIONS, OWNED
 
 KEYPOINT_VALUES = 3 * schema.NUM_KEYPOINTS
 CATEGORY_IDS = tuple(schema.coco_category_id(k) for k in range(schema.NUM_CLASSES))
@@ -80,8 +81,8 @@ def load_coco_ground_truth(path: str | Path) -> dict[int, CocoImage]:
 
 def load_coco_results(
     path: str | Path, ground_truth: Mapping[int, CocoImage]
-) -> dict[int, Predictions]:
-    """Read a COCO results file: image id -> :class:`Predictions`, for every ground-truth image.
+) -> dict[int, Detections]:
+    """Read a COCO results file: image id -> :class:`Detections`, for every ground-truth image.
 
     Images without results get empty predictions. ``bbox`` is required (box metrics need it).
     """
@@ -112,8 +113,8 @@ def load_coco_results(
     return {image_id: _predictions(found) for image_id, found in rows.items()}
 
 
-def coco_results(predictions: Mapping[int, Predictions]) -> list[dict[str, Any]]:
-    """Predictions (image id -> :class:`Predictions`) as COCO results, boxes as xywh.
+def coco_results(predictions: Mapping[int, Detections]) -> list[dict[str, Any]]:
+    """Detections (image id -> :class:`Detections`) as COCO results, boxes as xywh.
 
     The slots a detection's class does not own are written as ``0, 0, 0``.
     """
@@ -188,12 +189,12 @@ def _check_length(where: str, key: str, values: Any, expected: int) -> None:
                          f"{values!r}")
 
 
-def _predictions(results: list[dict[str, Any]]) -> Predictions:
+def _predictions(results: list[dict[str, Any]]) -> Detections:
     if not results:
-        return Predictions()
+        return Detections()
     boxes = np.asarray([r["bbox"] for r in results], np.float64)
     boxes[:, 2:] += boxes[:, :2]
-    return Predictions(
+    return Detections(
         classes=np.asarray([schema.class_id_from_coco(r["category_id"]) for r in results]),
         scores=np.asarray([r["score"] for r in results], np.float64),
         boxes=boxes,

@@ -18,14 +18,14 @@ import numpy as np
 
 from yolopc import schema
 from yolopc.data.formats import Shoots
-from yolopc.metrics.detection import Predictions
+from yolopc.detections import Detections
 from yolopc.metrics.matching import box_iou, match_greedy_many
 
 MISSED = "missed"
 
 
 def grade_confusion(
-    images: Sequence[tuple[Shoots, Predictions]], conf: float, iou: float = 0.5
+    images: Sequence[tuple[Shoots, Detections]], conf: float, iou: float = 0.5
 ) -> dict:
     """The grade confusion of a set of images (ground truth, detections) at confidence ``conf``.
 
@@ -63,7 +63,7 @@ def grade_confusion(
 
 
 def _overlaps(
-    images: Sequence[tuple[Shoots, Predictions]], conf: float
+    images: Sequence[tuple[Shoots, Detections]], conf: float
 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Per image: the IoU (D, G) of the detections at or above ``conf`` (descending score,
     stable) with every ground truth, and those detections' classes (D,)."""

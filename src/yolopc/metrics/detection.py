@@ -21,12 +21,13 @@ pycocotools reports it; means over classes skip those.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from yolopc import schema
 from yolopc.data.formats import Shoots
+from yolopc.detections import Detections
 from yolopc.metrics.keypoints import (
     distance_summary,
     keypoint_similarity,
@@ -49,26 +50,8 @@ OWNED = np.asarray(schema.CLASS_KEYPOINT_MASK, bool)
 """(classes, 6) the keypoint slots each class owns."""
 
 
-@dataclass
-class Predictions:
-    """The detections of one image.
-
-    - ``classes``: (M,) int class ids
-    - ``scores``: (M,) float confidences in [0, 1]
-    - ``boxes``: (M, 4) float xyxy pixels
-    - ``keypoints``: (M, 6, 3) float ``(x, y, confidence)`` pixels; the slots that the predicted
-      class does not own are ignored, and no metric reads the keypoint confidence
-    """
-
-    classes: np.ndarray = field(default_factory=lambda: np.zeros((0,), np.int64))
-    scores: np.ndarray = field(default_factory=lambda: np.zeros((0,), np.float64))
-    boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.float64))
-    keypoints: np.ndarray = field(
-        default_factory=lambda: np.zeros((0, schema.NUM_KEYPOINTS, 3), np.float64)
-    )
-
-    def __len__(self) -> int:
-        return len(self.classes)
+Predictions = Detections
+"""The former name of :class:`~yolopc.detections.Detections` (the same class)."""
 
 
 @dataclass
@@ -133,7 +116,7 @@ _NO_LAYOUT = np.zeros((0, schema.NUM_KEYPOINTS, 2))
 
 def prepare_image(
     gt: Shoots,
-    pred: Predictions,
+    pred: Detections,
     sigmas: np.ndarray,
     max_detections: int = MAX_DETECTIONS,
     gt_mm: np.ndarray | None = None,
@@ -171,7 +154,7 @@ def prepare_image(
 
 
 def evaluate_images(
-    images: Sequence[tuple[Shoots, Predictions, list[ClassCandidates]]],
+    images: Sequence[tuple[Shoots, Detections, list[ClassCandidates]]],
     gt_in_bucket: Sequence[np.ndarray] | None = None,
 ) -> list[list[ClassOutcome]]:
     """Match every class of every image; per image, ``gt_in_bucket`` (N,) bool marks the regular

@@ -28,21 +28,14 @@ The paper's changes are switches on :class:`ModelConfig`:
 Sizes: ``width`` and ``depth`` multipliers scale channels (rounded to multiples of
 ``channel_multiple``, 8) and the ELAN chain length; the presets table gives the paper's full
 size and ``-m``, ``-s``, ``-n``. The full, ``-m`` and ``-s`` sizes keep the paper's topology.
-The nano is ours to design (``NANO_TOPOLOGY``, measured with ``benchmarks/learning.py``, see
-``docs/learning.md``): at the image sizes a CPU trains on (320-640 px) tea shoots are 10-60 px,
-so the stride-64 level never gets a target (at 320 px the stride-32 one hardly does either); it
-has three levels (strides 8 to 32), keypoint towers of four depthwise convs instead of six, one
-DSConv (the first conv of the stride-16 chain, where a snake costs least: at stride 8 two snakes
-took a third of a training step) and a stem of one strided 3x3 conv instead of ReOrg + conv
-(``stem="conv"``, a quarter of the stem's FLOPs). These two made the network 1.2x faster in
-ONNX Runtime at the same accuracy. Its GhostConvs' cheap depthwise convs are 3 x 3 (GhostNet's
-d = 3) instead of 5 x 5 (``ghost_kernel``): the backward pass of 5 x 5 depthwise convs took a
-third of a training step's convolution time on a CPU. ``stem_channels`` can narrow the stem
-and the stride-4 stage (ladder R20: 16 and 32 channels instead of 24 and 40 make an epoch 0.85x
-the time but learn less per epoch and per 5 minutes; not the default), and
-``backbone_chain_depths`` the ELAN chain of each backbone stage (R22: none at stride 4 makes
-an epoch 0.83x the time and learns less on every count; not the default). It keeps every module
-of the paper: GhostConv, DSConv, ELA-SPPCSPC and, for ``yolo-pc-n``, EIoU.
+The nano is ours to design (``NANO_TOPOLOGY``): three levels (strides 8 to 32: at 320-640 px a
+tea shoot never reaches the stride-64 level), keypoint towers of four depthwise convs instead
+of six, one DSConv (the first conv of the stride-16 chain), a stem of one strided 3x3 conv
+instead of ReOrg + conv (``stem="conv"``) and 3 x 3 cheap kernels in its GhostConvs instead of
+5 x 5 (``ghost_kernel``). It keeps every module of the paper: GhostConv, DSConv, ELA-SPPCSPC
+and, for ``yolo-pc-n``, EIoU. ``stem_channels`` narrows the stem and the stride-4 stage and
+``backbone_chain_depths`` sets the ELAN chain of each backbone stage (neither is used by a
+preset). How each choice was measured: docs/learning.md.
 """
 
 from __future__ import annotations

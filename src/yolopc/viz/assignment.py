@@ -21,9 +21,9 @@ from yolopc import schema
 from yolopc.config import TrainConfig
 from yolopc.data.dataset import TeaShootDataset, build_dataloader, unpack_sample
 from yolopc.data.imageio import write_image
-from yolopc.engine.fit import augment_config, build_criterion
 from yolopc.losses.anchors import check_anchors
 from yolopc.losses.assigner import LevelAssignment
+from yolopc.losses.criterion import training_criterion
 from yolopc.models.codec import PoseCodec, decode_boxes, decode_keypoints
 from yolopc.models.yolo_pose import YOLOPose, preset
 from yolopc.viz.draw import bgr, draw_shoots, make_grid
@@ -83,14 +83,14 @@ def analyze_assignment(data: Path, out: Path, config: TrainConfig, images: int =
     Returns positives per target per level, the decode check of each level and the picture.
     """
     torch.manual_seed(config.seed)
-    dataset = TeaShootDataset(data, "train", config.imgsz, augment_config(config),
+    dataset = TeaShootDataset(data, "train", config.imgsz, config.augment,
                               seed=config.seed)
     batch = next(iter(build_dataloader(dataset, images, shuffle=True, seed=config.seed)))
     model = YOLOPose(preset(config.model)).eval()
     anchors, report = check_anchors(model.anchors, dataset, config.imgsz, config.anchor_t,
                                     seed=config.seed, bpr_threshold=config.anchor_bpr)
     model.set_anchors(anchors)
-    criterion = build_criterion(model, config)
+    criterion = training_criterion(model, config.loss, config.imgsz, config.gain_scaling)
     with torch.no_grad():
         raw = model(batch["images"])
     criterion(raw, batch)

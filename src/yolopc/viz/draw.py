@@ -7,16 +7,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from yolopc import schema
 from yolopc.data.formats import Shoots
-
-if TYPE_CHECKING:
-    from yolopc.inference.results import Results
+from yolopc.detections import Detections
 
 
 def bgr(colour: str) -> tuple[int, int, int]:
@@ -88,20 +85,23 @@ def draw_shoots(
     return canvas
 
 
-def draw_predictions(image_bgr: np.ndarray, results: Results,
+def draw_predictions(image_bgr: np.ndarray, detections: Detections, kpt_conf: float = 0.5,
+                     angles: Sequence[float | None] | None = None,
                      line_width: int | None = None) -> np.ndarray:
     """A copy of the image with predicted shoots: boxes with grade and confidence, keypoints
-    at or above the keypoint threshold with their pose lines, and the overall angle
-    (``+12 deg``: the tip leans right) written under each box."""
-    keypoints = results.keypoints.copy()
-    usable = keypoints[..., 2] >= results.kpt_conf
+    at or above ``kpt_conf`` with their pose lines, and each shoot's overall angle from
+    ``angles`` (degrees, None for a shoot without one) written under its box (``+12 deg``: the
+    tip leans right)."""
+    keypoints = detections.keypoints.copy()
+    usable = keypoints[..., 2] >= kpt_conf
     keypoints[..., 2] = np.where(usable, schema.VISIBLE, schema.ABSENT)
-    shoots = Shoots(classes=results.classes, boxes=results.boxes, keypoints=keypoints,
-                    occlusion=np.full(len(results), np.nan))
-    canvas = draw_shoots(image_bgr, shoots, scores=list(results.scores), line_width=line_width)
+    shoots = Shoots(classes=detections.classes, boxes=detections.boxes, keypoints=keypoints,
+                    occlusion=np.full(len(detections), np.nan))
+    canvas = draw_shoots(image_bgr, shoots, scores=list(detections.scores),
+                         line_width=line_width)
     thickness = line_width or default_line_width(canvas)
-    for class_id, box, pose in zip(results.classes, results.boxes, results.poses()):
-        angle = pose["overall_angle_deg"]
+    for class_id, box, angle in zip(detections.classes, detections.boxes,
+                                    angles or [None] * len(detections)):
         if angle is None:
             continue
         colour = bgr(schema.CLASS_COLOURS[schema.CLASS_NAMES[int(class_id)]])

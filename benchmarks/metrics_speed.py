@@ -1,9 +1,9 @@
 """Evaluation speed: yolopc.metrics beside pycocotools' COCOeval on the same synthetic scenes.
 
-    python benchmarks/bench_metrics.py                    # 500 images x 20 shoots
-    python benchmarks/bench_metrics.py --images 100 --shoots 40
+    python benchmarks/metrics_speed.py                    # 500 images x 20 shoots
+    python benchmarks/metrics_speed.py --images 100 --shoots 40
 
-Prints a table and writes ``benchmarks/results/metrics.json``. pycocotools is timed for
+Prints a table and writes ``docs/results/metrics.json``. pycocotools is timed for
 ``evaluate()`` + ``accumulate()`` with iouType ``bbox`` and then ``keypoints`` (300 detections,
 area range all), its COCO objects built beforehand; yolopc for ``Evaluator.update`` over every
 image + ``compute()``, which gives box and pose AP together plus P/R, APK and NME, once without
@@ -21,17 +21,17 @@ import json
 import platform
 import time
 from importlib.metadata import version
-from pathlib import Path
 
 import numpy as np
 from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 
+from helpers import RESULTS as RESULTS_DIR
 from yolopc import schema
 from yolopc.data.formats import Shoots, coco_annotations, coco_document, coco_image
-from yolopc.metrics import Evaluator, Predictions, coco_results
+from yolopc.metrics import Detections, Evaluator, coco_results
 
-RESULTS = Path(__file__).parent / "results" / "metrics.json"
+RESULTS = RESULTS_DIR / "metrics.json"
 WIDTH, HEIGHT = 1280, 960
 OWNED = np.asarray(schema.CLASS_KEYPOINT_MASK)
 
@@ -50,7 +50,7 @@ def points_inside(rng: np.random.Generator, boxes: np.ndarray, third: np.ndarray
     return np.concatenate([xy.round(2), third[..., None]], axis=-1)
 
 
-def random_scene(rng: np.random.Generator, shoots: int) -> tuple[Shoots, Predictions, str]:
+def random_scene(rng: np.random.Generator, shoots: int) -> tuple[Shoots, Detections, str]:
     """``shoots`` labelled shoots, their noisy detections (a few missed, duplicated or of the
     wrong class) and a few false positives, and a lighting bin."""
     classes = rng.integers(0, schema.NUM_CLASSES, shoots)
@@ -70,7 +70,7 @@ def random_scene(rng: np.random.Generator, shoots: int) -> tuple[Shoots, Predict
     pred_kpts[..., 2] = rng.uniform(0.3, 1, (len(index), 6))
     pred_classes = np.where(rng.random(len(index)) < 0.05, 1 - classes[index], classes[index])
     false_boxes = random_boxes(rng, int(rng.integers(0, 6)))
-    pred = Predictions(
+    pred = Detections(
         classes=np.concatenate([pred_classes, rng.integers(0, 2, len(false_boxes))]),
         scores=rng.uniform(0.05, 1, len(index) + len(false_boxes)),
         boxes=np.concatenate([pred_boxes, false_boxes]),

@@ -67,12 +67,12 @@ def peer_model(name: str, train: bool = False) -> torch.nn.Module:
 
 def ultralytics_predictions(weights: Path, images: Path, imgsz: int, conf: float = 0.001,
                             iou: float = 0.65, max_det: int = 300) -> dict:
-    """File name -> ``yolopc.metrics.Predictions`` (original pixels) of an Ultralytics pose
+    """File name -> ``yolopc.metrics.Detections`` (original pixels) of an Ultralytics pose
     checkpoint on every image of a folder."""
     import numpy as np
     from ultralytics import YOLO
 
-    from yolopc.metrics import Predictions
+    from yolopc.detections import Detections
 
     model = YOLO(str(weights))
     found = {}
@@ -81,7 +81,7 @@ def ultralytics_predictions(weights: Path, images: Path, imgsz: int, conf: float
         boxes = result.boxes
         keypoints = (result.keypoints.data.numpy() if result.keypoints is not None
                      else np.zeros((0, 6, 3)))
-        found[Path(result.path).name] = Predictions(
+        found[Path(result.path).name] = Detections(
             classes=boxes.cls.numpy().astype(np.int64).reshape(-1),
             scores=boxes.conf.numpy().astype(np.float64).reshape(-1),
             boxes=boxes.xyxy.numpy().astype(np.float64).reshape(-1, 4),
@@ -90,15 +90,15 @@ def ultralytics_predictions(weights: Path, images: Path, imgsz: int, conf: float
 
 
 def score_split(predictions: dict, data: Path, split: str = "test") -> dict:
-    """yolopc's metrics of ``predictions`` (file name -> ``Predictions``, original pixels)
+    """yolopc's metrics of ``predictions`` (file name -> ``Detections``, original pixels)
     against a split's COCO file, with the dataset's OKS sigmas."""
     from yolopc.data.formats import load_dataset_yaml
-    from yolopc.metrics import Evaluator, Predictions, load_coco_ground_truth
+    from yolopc.metrics import Detections, Evaluator, load_coco_ground_truth
 
     info = load_dataset_yaml(Path(data))
     evaluator = Evaluator(sigmas=info.eval_oks_sigmas, max_detections=300)
     for image in load_coco_ground_truth(info.coco_path(split)).values():
-        evaluator.update(image.shoots, predictions.get(image.file_name, Predictions()),
+        evaluator.update(image.shoots, predictions.get(image.file_name, Detections()),
                          image_id=image.file_name, lighting=image.lighting)
     return evaluator.compute()
 

@@ -1,7 +1,7 @@
 """Dynamic snake convolution speed on the CPU: yolopc's row sampling beside ``grid_sample``.
 
-    python benchmarks/bench_dsconv.py            # 2 threads, median of 20 after 3 warm-up runs
-    python benchmarks/bench_dsconv.py --repeats 5
+    python benchmarks/dsconv_speed.py            # 2 threads, median of 20 after 3 warm-up runs
+    python benchmarks/dsconv_speed.py --repeats 5
 
 Times ``SnakeConv`` (morph "x" and "y") and ``DSConv`` with 9-point kernels, batch 1, at the
 sizes ``yolo-pc-n`` meets on a 640x640 image (C=40 80x80, C=80 40x40) and a wider one (C=128
@@ -11,7 +11,7 @@ is the ``grid_sample`` formulation of the original DSConv code (bilinear samplin
 module's parameters; both paths are checked to agree before they are timed. Peer and module
 runs alternate, so load from other processes slows both alike; the JSON keeps the fastest run
 beside the median, and Linux's CPU pressure before and after. Prints a table and writes
-``benchmarks/results/dsconv.json``.
+``docs/results/dsconv.json``.
 """
 
 from __future__ import annotations
@@ -29,9 +29,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from helpers import RESULTS as RESULTS_DIR
 from yolopc.models.dsconv import DSConv, SnakeConv, accumulate_offsets
 
-RESULTS = Path(__file__).parent / "results" / "dsconv.json"
+RESULTS = RESULTS_DIR / "dsconv.json"
 SIZES = ((40, 80), (80, 40), (128, 80))  # (channels, side)
 KERNEL = 9
 

@@ -1,9 +1,9 @@
 """Training loader throughput: images per second with online augmentation, 0 and 2 workers.
 
-    python benchmarks/bench_loader.py                 # builds a small synthetic dataset
-    python benchmarks/bench_loader.py --data PATH     # or measures a converted dataset
+    python benchmarks/loader_speed.py                 # builds a small synthetic dataset
+    python benchmarks/loader_speed.py --data PATH     # or measures a converted dataset
 
-Prints a table and writes ``benchmarks/results/loader.json``. There is no peer beside it: it
+Prints a table and writes ``docs/results/loader.json``. There is no peer beside it: it
 measures yolopc's own ``TeaShootDataset`` + ``build_dataloader`` (mosaic, affine, HSV, flip),
 the CPU-side cost that a GPU training step waits on.
 """
@@ -23,12 +23,13 @@ import cv2
 import numpy as np
 import torch
 
+from helpers import RESULTS as RESULTS_DIR
 from yolopc import schema
 from yolopc.data.dataset import TeaShootDataset, build_dataloader
 from yolopc.data.formats import Shoots, format_yolo_rows, write_dataset_yaml
 from yolopc.data.imageio import write_image
 
-RESULTS = Path(__file__).parent / "results" / "loader.json"
+RESULTS = RESULTS_DIR / "loader.json"
 
 
 def make_dataset(root: Path, images: int, width: int, height: int, seed: int = 0) -> Path:

@@ -1,0 +1,9 @@
+"""Shared pieces of the benchmarks (not benchmarks themselves): where results and working
+folders go, and Ultralytics as an offline peer (``helpers.peers``)."""
+
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results"
+"""Where every benchmark writes its JSON (and figures) by default: the evidence the docs cite."""
+WORK = Path(__file__).resolve().parents[1] / "work"
+"""Scratch folders of the benchmarks that train (datasets, runs): ignored by git."""

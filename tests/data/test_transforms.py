@@ -277,7 +277,12 @@ def test_hsv_augment_with_zero_gains_returns_the_image():
 
 
 def test_augment_config_defaults_and_off_switch():
+    """The training defaults (YOLOv5's but a random scale of 0.75-1.25), and the same values
+    that TrainConfig trains with."""
+    from yolopc.config import TrainConfig
+
     config = AugmentConfig()
-    assert (config.translate, config.scale, config.fliplr, config.flipud) == (0.1, 0.5, 0.5, 0.0)
+    assert (config.translate, config.scale, config.fliplr, config.flipud) == (0.1, 0.25, 0.5, 0.0)
+    assert TrainConfig().augment == config
     assert (config.mosaic, config.hsv_h, config.hsv_s, config.hsv_v) == (1.0, 0.015, 0.7, 0.4)
     assert all(value == 0 for value in dataclasses.asdict(AugmentConfig.off()).values())

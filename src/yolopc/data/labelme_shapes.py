@@ -170,14 +170,22 @@ def _class_for(points: list[_Point], options: GroupingOptions) -> str:
     return "Bud2" if any(p.keypoint in second for p in points) else "Bud1"
 
 
+def _drawn_as(expected: str, shape: dict[str, Any], kind: str, message: str, rel: str,
+              where: str, problems: list[Problem]) -> bool:
+    """Whether ``shape`` is of Labelme's ``expected`` type; if not, a problem of ``kind``
+    (``message`` with the shape's type in its ``{}``)."""
+    shape_type = shape.get("shape_type") or "polygon"
+    if shape_type == expected:
+        return True
+    problems.append(Problem(rel, where, kind, message.format(shape_type)))
+    return False
+
+
 def _box_shape(shape: dict[str, Any], label: Any, coords: np.ndarray, rel: str, where: str,
                width: int, height: int, problems: list[Problem]) -> _Shoot | None:
     """A rectangle of a grade: its shoot (box clipped to the image), or None and a problem."""
-    shape_type = shape.get("shape_type") or "polygon"
-    if shape_type != "rectangle":
-        problems.append(Problem(rel, where, NON_RECTANGLE_BOX,
-                                f"{label.name} drawn as a {shape_type}; boxes must be "
-                                "rectangles"))
+    if not _drawn_as("rectangle", shape, NON_RECTANGLE_BOX, f"{label.name} drawn as a {{}}; "
+                     "boxes must be rectangles", rel, where, problems):
         return None
     x1, y1 = np.clip(coords.min(axis=0), 0, (width, height))
     x2, y2 = np.clip(coords.max(axis=0), 0, (width, height))
@@ -195,11 +203,8 @@ def _box_shape(shape: dict[str, Any], label: Any, coords: np.ndarray, rel: str, 
 def _point_shape(shape: dict[str, Any], label: Any, coords: np.ndarray, rel: str, where: str,
                  width: int, height: int, problems: list[Problem]) -> _Point | None:
     """A keypoint: its point (inside the image), or None and a problem."""
-    shape_type = shape.get("shape_type") or "polygon"
-    if shape_type != "point":
-        problems.append(Problem(rel, where, BAD_SHAPE,
-                                f"keypoint {label.name} drawn as a {shape_type}; "
-                                "keypoints must be points"))
+    if not _drawn_as("point", shape, BAD_SHAPE, f"keypoint {label.name} drawn as a {{}}; "
+                     "keypoints must be points", rel, where, problems):
         return None
     x, y = (float(v) for v in coords[0])
     if not (0 <= x <= width and 0 <= y <= height):

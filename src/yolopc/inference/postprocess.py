@@ -26,15 +26,27 @@ FUSE_KEYPOINTS = 0.65
 shoot keeps its own; docs/keypoints.md has the measurement behind the value)."""
 
 
-def box_iou_one_to_many(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """IoU of one (4,) xyxy box with (N, 4) boxes -> (N,)."""
-    top_left = np.maximum(box[:2], boxes[:, :2])
-    bottom_right = np.minimum(box[2:], boxes[:, 2:])
-    inter = np.clip(bottom_right - top_left, 0, None).prod(axis=1)
-    area = np.clip(box[2:] - box[:2], 0, None).prod()
-    areas = np.clip(boxes[:, 2:] - boxes[:, :2], 0, None).prod(axis=1)
-    union = area + areas - inter
-    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+def box_areas(boxes: np.ndarray) -> np.ndarray:
+    """(N, 4) xyxy boxes -> (N,) areas (0 for an inverted box)."""
+    return (np.clip(boxes[:, 2] - boxes[:, 0], 0, None)
+            * np.clip(boxes[:, 3] - boxes[:, 1], 0, None))
+
+
+def box_iou_matrix(a: np.ndarray, b: np.ndarray, chunk: int = 64) -> np.ndarray:
+    """(M, 4) and (N, 4) xyxy boxes -> (M, N) IoU (0 where the union is empty), computed
+    ``chunk`` rows of ``a`` at a time so that memory stays at a few (chunk, N) arrays."""
+    areas_a, areas_b = box_areas(a), box_areas(b)
+    rows = []
+    for start in range(0, len(a), chunk):
+        part = a[start:start + chunk, None, :]
+        w = np.clip(np.minimum(part[..., 2], b[:, 2]) - np.maximum(part[..., 0], b[:, 0]),
+                    0, None)
+        h = np.clip(np.minimum(part[..., 3], b[:, 3]) - np.maximum(part[..., 1], b[:, 1]),
+                    0, None)
+        inter = w * h
+        union = areas_a[start:start + chunk, None] + areas_b - inter
+        rows.append(np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0))
+    return np.concatenate(rows) if rows else np.zeros((0, len(b)), np.result_type(a, b))
 
 
 def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float,
@@ -43,14 +55,23 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float,
     a box is dropped when its IoU with a kept, higher-scoring box is above the threshold).
     ``max_keep``: stop after that many (the first ``max_keep`` of the full answer)."""
     order = np.argsort(-scores, kind="stable")
+    ranked = boxes[order]  # by descending score: every box meets the higher ones before it
+    x1, y1, x2, y2 = (np.ascontiguousarray(ranked[:, i]) for i in range(4))
+    areas = box_areas(ranked)
+    suppressed = np.zeros(len(order), bool)
     keep = []
-    while order.size:
-        best = order[0]
-        keep.append(best)
-        if order.size == 1 or len(keep) == max_keep:
+    for i in range(len(order)):
+        if suppressed[i]:
+            continue
+        keep.append(order[i])
+        if len(keep) == max_keep:
             break
-        rest = order[1:]
-        order = rest[box_iou_one_to_many(boxes[best], boxes[rest]) <= iou_threshold]
+        w = np.clip(np.minimum(x2[i], x2[i + 1:]) - np.maximum(x1[i], x1[i + 1:]), 0, None)
+        h = np.clip(np.minimum(y2[i], y2[i + 1:]) - np.maximum(y1[i], y1[i + 1:]), 0, None)
+        inter = w * h
+        union = areas[i] + areas[i + 1:] - inter
+        suppressed[i + 1:] |= np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0) > (
+            iou_threshold)
     return np.asarray(keep, np.int64)
 
 
@@ -71,7 +92,7 @@ def fused_keypoints(kept_boxes: np.ndarray, boxes: np.ndarray, scores: np.ndarra
     own voter (IoU 1), so every row has at least one."""
     if len(kept_boxes) == 0:
         return keypoints[:0]
-    iou = np.stack([box_iou_one_to_many(box, boxes) for box in kept_boxes])
+    iou = box_iou_matrix(kept_boxes, boxes)
     weights = (iou > iou_threshold) * scores
     weights = weights / np.maximum(weights.sum(axis=1, keepdims=True), 1e-12)
     return np.einsum("mn,nkc->mkc", weights, keypoints)

@@ -132,7 +132,7 @@ def test_design_references_point_to_the_design_page_in_the_repository():
     stray, missing = [], []
     for path in [*modules().values(), *documents()]:
         text = path.read_text()
-        if "DESIGN.md" in text:
+        if "DESIGN" + ".md" in text:  # the old name of a page outside the repository
             stray.append(str(path.relative_to(ROOT)))
         for number in re.findall(r"docs/design\.md\s+section\s+(\d+)", text):
             if int(number) not in sections:

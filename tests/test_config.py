@@ -36,3 +36,14 @@ def test_unknown_recipe_and_setting_are_clear_errors(tmp_path):
         TrainConfig().with_overrides(["recipe=v5"])
     with pytest.raises(ValueError, match="unknown training setting 'lr'"):
         TrainConfig().with_overrides(["lr=0.1"])
+
+
+def test_settings_of_older_runs_still_read_back():
+    """Runs written before ``extra`` was dropped carry ``extra: {}`` in config.yaml and in
+    their checkpoints' ``train_args``; they still load (and resume)."""
+    from yolopc.config import TrainConfig
+
+    old = {**TrainConfig(epochs=7).to_dict(), "extra": {}}
+    assert TrainConfig.from_dict(old).epochs == 7
+    with pytest.raises(ValueError, match="unknown training settings"):
+        TrainConfig.from_dict({**old, "extras": {}})

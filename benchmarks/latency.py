@@ -154,12 +154,15 @@ def _ultralytics_export(source: str, folder: Path, imgsz: int, **extra: Any) -> 
     the working folder, so work there)."""
     from ultralytics import YOLO
 
+    from yolopc.export.quantize import quiet_quantiser
+
     here = Path.cwd()
     os.chdir(folder)
     try:
         model = YOLO(source, task="pose")
-        exported = model.export(format="onnx", imgsz=imgsz, simplify=False, opset=17,
-                                device="cpu", verbose=False, **extra)
+        with quiet_quantiser():  # its int8 path calibrates with ONNX Runtime's tools too
+            exported = model.export(format="onnx", imgsz=imgsz, simplify=False, opset=17,
+                                    device="cpu", verbose=False, **extra)
         return Path(exported).resolve()
     finally:
         os.chdir(here)

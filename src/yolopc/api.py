@@ -100,8 +100,7 @@ class YOLOPC:
         from yolopc.engine.evaluate import evaluate, split_depth_maps
 
         imgsz = imgsz or self.imgsz
-        if schema.imgsz_problem(imgsz):
-            raise ValueError(schema.imgsz_problem(imgsz))
+        schema.check_imgsz(imgsz)
         dataset = TeaShootDataset(data, split, imgsz)
         depth_maps = split_depth_maps(dataset.info, split, depth, camera)
         loader = build_dataloader(dataset, batch, workers=workers)
@@ -138,8 +137,7 @@ class YOLOPC:
         from yolopc.inference.predictor import Predictor, TorchBackend
 
         imgsz = imgsz or self.imgsz
-        if schema.imgsz_problem(imgsz):
-            raise ValueError(schema.imgsz_problem(imgsz))
+        schema.check_imgsz(imgsz)
         if camera is not None and not isinstance(camera, dict):
             camera = read_camera(camera)
         key = (id(self.model), imgsz, device, dtype)

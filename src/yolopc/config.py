@@ -120,8 +120,9 @@ class TrainConfig:
         for key, low in whole.items():
             if getattr(self, key) < low:
                 return f"{key} {getattr(self, key)}: must be at least {low}"
-        if schema.imgsz_problem(self.imgsz):
-            return schema.imgsz_problem(self.imgsz)
+        imgsz_problem = schema.imgsz_problem(self.imgsz)
+        if imgsz_problem:
+            return imgsz_problem
         if not self.lr0 > 0 or not self.lrf > 0:
             return f"lr0 {self.lr0} and lrf {self.lrf} must be positive"
         for key in ("time_limit", "warmup_epochs", "degrees", "translate", "shear",

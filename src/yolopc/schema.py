@@ -203,3 +203,10 @@ def imgsz_problem(imgsz: int) -> str | None:
         return (f"imgsz {imgsz}: must be a positive multiple of {INPUT_MULTIPLE} (the largest "
                 "stride), e.g. 320 or 640")
     return None
+
+
+def check_imgsz(imgsz: int) -> None:
+    """``ValueError`` with :func:`imgsz_problem`'s message when ``imgsz`` is not a valid side."""
+    problem = imgsz_problem(imgsz)
+    if problem:
+        raise ValueError(problem)

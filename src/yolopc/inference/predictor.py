@@ -162,8 +162,7 @@ def set_input_size(backend: Backend, imgsz: int | None, source: str | Path) -> N
     if not backend.dynamic:
         raise ValueError(f"{source}: a static ONNX model runs at {backend.imgsz} px only; "
                          "export it with --dynamic or drop --imgsz")
-    if schema.imgsz_problem(imgsz):
-        raise ValueError(schema.imgsz_problem(imgsz))
+    schema.check_imgsz(imgsz)
     backend.imgsz = imgsz
 
 

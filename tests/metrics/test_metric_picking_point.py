@@ -67,7 +67,7 @@ def test_a_point_without_valid_depth_is_counted_and_left_out():
     gt, pred = two_shoots_off_by_3_and_4_px()
     depth = np.full((240, 320), 500, np.uint16)
     x, y = pred.keypoints[1, PICK, :2].astype(int)
-    depth[y - 3:y + 4, x - 3:x + 4] = 0  # no reading in the Bud2 prediction's 5 x 5 window
+    depth[y - 7:y + 8, x - 7:x + 8] = 0  # no reading in the Bud2 prediction's 15 x 15 window
     evaluator = Evaluator()
     evaluator.update(gt, pred, depth_mm=depth, camera=CAMERA)
     mm = evaluator.compute()["picking_point_mm"]

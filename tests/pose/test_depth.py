@@ -1,4 +1,5 @@
-"""Tests of 3D pose: pinhole back-projection with a median depth window, and whole shoots."""
+"""Tests of 3D pose: pinhole back-projection with a depth window (its nearest surface, or the
+median of all of it), and whole shoots."""
 
 from __future__ import annotations
 
@@ -51,25 +52,59 @@ def test_window_median_ignores_zeros_and_nan() -> None:
     depth[48:53, 98:103] = np.nan  # ...the 5x5 window around pixel (col 100, row 50) too
     depth[48, 98], depth[50, 100], depth[52, 102] = 600.0, 500.0, 700.0
     depth[53, 100] = 10.0  # just outside the window: not counted
-    point, reason = back_project(100.9, 50.1, depth, CAMERA)
+    median = {"surface": "median"}
+    point, reason = back_project(100.9, 50.1, depth, CAMERA, window=5, **median)
     assert reason is None and point[2] == 600.0
     assert point[:2] == pytest.approx([(100.9 - 160) * 600 / 400, (50.1 - 120) * 600 / 500])
-    one, _ = back_project(100.9, 50.1, depth, CAMERA, window=1)
+    one, _ = back_project(100.9, 50.1, depth, CAMERA, window=1, **median)
     assert one[2] == 500.0  # window 1: the pixel containing (u, v) only
-    wide, _ = back_project(100.9, 50.1, depth, CAMERA, window=7)
+    wide, _ = back_project(100.9, 50.1, depth, CAMERA, window=7, **median)
     assert wide[2] == 550.0  # median of 10, 500, 600, 700
 
     ints = flat(0)
     ints[0:2, 0:3] = [[900, 0, 300], [0, 400, 0]]
-    corner, _ = back_project(0.2, 0.2, ints, CAMERA)  # window clipped to the image corner
+    corner, _ = back_project(0.2, 0.2, ints, CAMERA, window=5, **median)  # clipped to the corner
     assert corner[2] == 400.0
+
+
+def stem_in_front(noise_mm: float = 0.0) -> np.ndarray:
+    """Leaves at 550 mm behind a vertical stem 4 px wide (columns 100-103) at about 400 mm."""
+    depth = flat(550.0, np.float32)
+    rng = np.random.default_rng(0)
+    depth[:, 100:104] = 400.0 + rng.uniform(-noise_mm, noise_mm, (HEIGHT, 4))
+    return depth
+
+
+def test_nearest_surface_reads_the_stem_beside_a_point_that_misses_it() -> None:
+    depth = stem_in_front()
+    for u in (101.5, 96.5, 108.5):  # on the stem, 4 px left of it, 5 px right of it
+        point, reason = back_project(u, 60.0, depth, CAMERA)
+        assert reason is None and point[2] == 400.0
+        assert point[0] == pytest.approx((u - 160) * 400 / 400)
+    # the median of the whole window reads the leaves behind the stem
+    assert back_project(96.5, 60.0, depth, CAMERA, surface="median")[0][2] == 550.0
+    assert back_project(96.5, 60.0, depth, CAMERA, window=5)[0][2] == 550.0  # stem outside
+    noisy = stem_in_front(noise_mm=5.0)  # a noisy stem is one surface: its median
+    z = back_project(96.5, 60.0, noisy, CAMERA)[0][2]
+    assert abs(z - 400.0) < 1.5
+
+
+def test_nearest_surface_ignores_one_or_two_stray_near_readings() -> None:
+    depth = stem_in_front()
+    depth[60, 95], depth[61, 94] = 80.0, 90.0  # "flying pixels" at the stem's edge
+    assert back_project(96.5, 60.0, depth, CAMERA)[0][2] == 400.0
+    depth[59, 93] = 85.0  # three make a surface
+    assert back_project(96.5, 60.0, depth, CAMERA)[0][2] == 85.0
+    with pytest.raises(ValueError, match="surface"):
+        back_project(96.5, 60.0, depth, CAMERA, surface="mean")
 
 
 def test_no_valid_depth_or_outside_gives_reason() -> None:
     depth = flat(1000.0, np.float64)
     depth[40:60, 90:110] = 0.0
     depth[45:55, 95:105] = np.nan
-    assert back_project(100.0, 50.0, depth, CAMERA) == (None, "no valid depth in the 5x5 window")
+    assert back_project(100.0, 50.0, depth, CAMERA, window=5) == (
+        None, "no valid depth in the 5x5 window")
     assert back_project(100.0, 50.0, depth, CAMERA, window=3) == (
         None, "no valid depth in the 3x3 window")
     for u, v in [(-0.5, 10.0), (320.0, 10.0), (10.0, 240.0), (10.0, -1e-9)]:
@@ -198,3 +233,30 @@ def test_synthetic_scene_keypoints_land_at_their_shoot_depth(seed: int) -> None:
             assert single["lengths_mm"]["overall_pose_line"] == pytest.approx(
                 shoot.length_mm, rel=0.01)
     assert checked >= 6
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_a_picking_point_beside_its_stem_still_reads_the_shoot(seed: int) -> None:
+    """4 px to either side of the true picking point (the stem is 3-5 px wide at this size),
+    the default read finds the shoot's depth wherever nothing nearer is in the window; the
+    median of the whole window reads the bush behind it for some of them."""
+    scene = generate_scene(0, seed, (WIDTH, HEIGHT))
+    camera = camera_intrinsics((WIDTH, HEIGHT))
+    half = 15 // 2
+    checked = behind = 0
+    for shoot_id, shoot in enumerate(scene.shoots, start=1):
+        x, y, occluded = shoot.keypoints["picking_point"]
+        if occluded:
+            continue
+        for dx in (-4.0, 4.0):
+            u = x + dx
+            row, col = math.floor(y), math.floor(u)
+            ids = scene.ids[max(0, row - half):row + half + 1, max(0, col - half):col + half + 1]
+            if not 0 <= col < WIDTH or np.any((ids != 0) & (ids != shoot_id)):
+                continue  # another shoot or an occluder is in the window: it may be nearer
+            point, reason = back_project(u, y, scene.depth, camera)
+            assert reason is None and point[2] == pytest.approx(shoot.depth_mm, abs=1.0)
+            median, _ = back_project(u, y, scene.depth, camera, surface="median")
+            behind += median[2] > shoot.depth_mm + 20.0
+            checked += 1
+    assert checked >= 4 and behind >= 1

@@ -104,8 +104,9 @@ class Evaluator:
 
         ``depth_mm`` (H, W) in the camera's depth unit and ``camera`` (fx, fy, cx, cy, optionally
         width, height and depth_unit), both or neither: every true and predicted picking point is
-        back-projected now (:func:`yolopc.pose.depth.back_project_points`, 5 x 5 median window)
-        for ``picking_point_mm``; the depth map itself is not kept.
+        back-projected now for ``picking_point_mm`` (the truth and the prediction alike, by
+        :func:`yolopc.pose.depth.back_project_points`: the nearest surface in a 15 x 15 window);
+        the depth map itself is not kept.
         """
         image_id = len(self._images) if image_id is None else image_id
         if image_id in self._ids:

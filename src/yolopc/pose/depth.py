@@ -9,6 +9,13 @@ z forward (away from the camera); all 3D outputs are millimetres, rounded to
 ``LENGTH_DECIMALS``, angles degrees rounded to ``ANGLE_DECIMALS``.
 
 A depth is valid when it is finite and above 0 (0 is how depth cameras say "no reading").
+
+Which depths of the window count (``surface``): ``"nearest"`` (the default) keeps the nearest
+surface, the valid depths within ``NEAREST_TOLERANCE_MM`` of the window's
+``NEAREST_MIN_PIXELS``-th nearest one, and takes their median; ``"median"`` takes the median of
+every valid depth. A shoot stands in front of the leaves behind it and its stem is a few pixels
+wide, so a picking point a few pixels off the stem reads the stem with ``"nearest"`` and the
+leaves 100-200 mm behind it with ``"median"`` (docs/keypoints.md, "Picking points in 3D").
 """
 
 from __future__ import annotations
@@ -34,6 +41,16 @@ DEPTH_UNIT_SCALE: dict[str, float] = {"mm": 1.0, "m": 1000.0}
 """Factor that turns a depth map in the camera's ``depth_unit`` into millimetres."""
 CAMERA_UP = (0.0, -1.0, 0.0)
 """The camera's up direction (its -Y axis), used when no gravity vector is given."""
+
+DEPTH_WINDOW = 15
+"""Side of the square window (pixels, odd) a keypoint's depth is read in."""
+SURFACES = ("nearest", "median")
+"""How the window's depths become one: the median of its nearest surface, or of all of them."""
+NEAREST_TOLERANCE_MM = 20.0
+"""Depths up to this far behind the nearest one belong to the nearest surface (mm)."""
+NEAREST_MIN_PIXELS = 3
+"""The nearest surface starts at the window's 3rd-nearest valid depth, so one or two stray
+near readings (a depth camera's "flying pixels" at edges) do not make a surface."""
 
 REASON_LOW_CONFIDENCE = "below keypoint confidence"
 REASON_NOT_FINITE = "keypoint position is not finite"
@@ -103,15 +120,26 @@ def _depth_map(depth_mm: np.ndarray) -> np.ndarray:
     return depth
 
 
-def _check_window(window: int) -> int:
+def _check_window(window: int, surface: str = "nearest") -> int:
     if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or (
             window < 1 or window % 2 == 0):
         raise ValueError(f"window must be a positive odd integer, got {window!r}")
+    if surface not in SURFACES:
+        raise ValueError(f"surface must be one of {', '.join(SURFACES)}, got {surface!r}")
     return int(window)
 
 
+def window_depth(values_mm: np.ndarray, surface: str = "nearest") -> float:
+    """One depth (mm) from the valid depths (mm, non-empty) of a window: the median of its
+    nearest surface (``"nearest"``, see the module) or of all of them (``"median"``)."""
+    if surface == "median" or values_mm.size <= NEAREST_MIN_PIXELS:
+        return float(np.median(values_mm))
+    nearest = np.partition(values_mm, NEAREST_MIN_PIXELS - 1)[NEAREST_MIN_PIXELS - 1]
+    return float(np.median(values_mm[values_mm <= nearest + NEAREST_TOLERANCE_MM]))
+
+
 def _point(u: float, v: float, depth: np.ndarray, intrinsics: tuple[float, ...],
-           window: int) -> tuple[np.ndarray | None, str | None]:
+           window: int, surface: str) -> tuple[np.ndarray | None, str | None]:
     """Unrounded (3,) camera-frame point in mm of pixel position (u, v), or (None, reason)."""
     if not (math.isfinite(u) and math.isfinite(v)):
         return None, REASON_NOT_FINITE
@@ -126,7 +154,7 @@ def _point(u: float, v: float, depth: np.ndarray, intrinsics: tuple[float, ...],
     values = values[np.isfinite(values) & (values > 0)]
     if values.size == 0:
         return None, _reason_no_depth(window)
-    z = float(np.median(values))
+    z = window_depth(values, surface)
     return np.array([(u - cx) * z / fx, (v - cy) * z / fy, z]), None
 
 
@@ -135,37 +163,41 @@ def _listed(vector: np.ndarray) -> list[float]:
 
 
 def back_project(u: float, v: float, depth_mm: np.ndarray, camera: Mapping[str, float],
-                 window: int = 5) -> tuple[list[float] | None, str | None]:
+                 window: int = DEPTH_WINDOW, surface: str = "nearest",
+                 ) -> tuple[list[float] | None, str | None]:
     """Pixel position (u, v) (x right, y down, pixels) -> camera-frame [X, Y, Z] in mm.
 
     depth_mm: (H, W) any numeric dtype, in the camera's ``depth_unit`` (mm unless it says "m");
     camera: fx, fy, cx, cy, optionally width, height (must match the map: ValueError otherwise)
-    and depth_unit. Z is the median of the valid depths in the ``window`` x ``window`` square
-    (odd) centred on pixel (floor(u), floor(v)), clipped to the image. Returns (point, None), or
-    (None, reason): "outside the depth map", "no valid depth in the 5x5 window",
-    "keypoint position is not finite".
+    and depth_unit. Z comes from the valid depths in the ``window`` x ``window`` square (odd)
+    centred on pixel (floor(u), floor(v)), clipped to the image: the median of their nearest
+    surface, or of all of them with ``surface="median"`` (:func:`window_depth`). Returns
+    (point, None), or (None, reason): "outside the depth map", "no valid depth in the 15x15
+    window", "keypoint position is not finite".
     """
     depth = _depth_map(depth_mm)
     point, reason = _point(float(u), float(v), depth, _intrinsics(camera, depth),
-                           _check_window(window))
+                           _check_window(window, surface), surface)
     return (None, reason) if point is None else (_listed(point), None)
 
 
 def back_project_points(points_xy: np.ndarray, depth_mm: np.ndarray,
-                        camera: Mapping[str, float], window: int = 5) -> np.ndarray:
+                        camera: Mapping[str, float], window: int = DEPTH_WINDOW,
+                        surface: str = "nearest") -> np.ndarray:
     """Many pixel positions at once: (N, 2) (x right, y down, pixels) -> (N, 3) [X, Y, Z] mm.
 
-    The points of :func:`back_project` (same depth map, camera and window), unrounded, with a
+    The points of :func:`back_project` (same depth map, camera, window and surface), unrounded,
+    with a
     row of NaN where a position has no 3D point (not finite, outside the map, no valid depth
     in its window).
     """
     depth = _depth_map(depth_mm)
     intrinsics = _intrinsics(camera, depth)
-    window = _check_window(window)
+    window = _check_window(window, surface)
     points = np.asarray(points_xy, np.float64).reshape(-1, 2)
     out = np.full((len(points), 3), np.nan)
     for i, (u, v) in enumerate(points):
-        point, _ = _point(float(u), float(v), depth, intrinsics, window)
+        point, _ = _point(float(u), float(v), depth, intrinsics, window, surface)
         if point is not None:
             out[i] = point
     return out
@@ -184,12 +216,12 @@ def _up_direction(gravity: Sequence[float] | None) -> np.ndarray:
 
 
 def shoot_3d(class_id: int, keypoints: np.ndarray, depth_mm: np.ndarray,
-             camera: Mapping[str, float], kpt_conf: float = 0.5, window: int = 5,
-             gravity: Sequence[float] | None = None) -> dict[str, Any]:
+             camera: Mapping[str, float], kpt_conf: float = 0.5, window: int = DEPTH_WINDOW,
+             gravity: Sequence[float] | None = None, surface: str = "nearest") -> dict[str, Any]:
     """One shoot in 3D, camera frame, millimetres.
 
     keypoints: (6, 3) x, y pixels, confidence (schema order; slots the class does not own are
-    ignored); depth_mm, camera, window: as in :func:`back_project`; gravity: optional (3,)
+    ignored); depth_mm, camera, window, surface: as in :func:`back_project`; gravity: optional (3,)
     vector pointing down in the camera frame (any length). Keypoints below ``kpt_conf`` or with
     non-finite x, y are never back-projected. Returns::
 
@@ -205,7 +237,7 @@ def shoot_3d(class_id: int, keypoints: np.ndarray, depth_mm: np.ndarray,
     array = as_keypoints(keypoints)
     depth = _depth_map(depth_mm)
     intrinsics = _intrinsics(camera, depth)
-    window = _check_window(window)
+    window = _check_window(window, surface)
     up = _up_direction(gravity)
 
     points: dict[str, np.ndarray] = {}
@@ -218,7 +250,7 @@ def shoot_3d(class_id: int, keypoints: np.ndarray, depth_mm: np.ndarray,
         if not (math.isfinite(x) and math.isfinite(y)):
             reasons[name] = REASON_NOT_FINITE
             continue
-        point, reason = _point(float(x), float(y), depth, intrinsics, window)
+        point, reason = _point(float(x), float(y), depth, intrinsics, window, surface)
         if point is None:
             reasons[name] = reason
         else:

@@ -228,6 +228,43 @@ def test_dense_keypoint_tower_is_full_convs_and_old_configs_keep_the_depthwise_o
         YOLOPose(replace(base, kpt_tower="wide"))
 
 
+def test_keypoint_detail_feeds_only_the_finest_keypoint_tower_and_old_configs_keep_none():
+    """``kpt_detail=C``: the stride-4 stage, folded to stride 8, reaches the stride-8 keypoint
+    outputs (and only keypoint outputs: the boxes and the coarser levels do not move when it
+    changes); a config without the key (an older checkpoint) has no detail branch; the model
+    fuses and exports its numbers unchanged."""
+    from dataclasses import replace
+
+    from yolopc.models.yolo_pose import ModelConfig
+
+    torch.manual_seed(0)
+    base = preset("yolo-pc-n")
+    config = replace(base, kpt_detail=32)
+    model = YOLOPose(config).eval()
+    assert model.head.kpt[0][0].conv.in_channels == 80 + 32  # depthwise over both
+    assert [t[0].conv.in_channels for t in model.head.kpt[1:]] == [160, 240]
+    x = torch.rand(1, 3, 128, 128)
+    with torch.no_grad():
+        before = model(x)
+        model.detail[1].conv.weight.mul_(-2.0)  # other detail features, the same network else
+        after = model(x)
+    kpt = slice(5 + config.num_classes, None)
+    assert not torch.allclose(before[0][..., kpt], after[0][..., kpt])
+    assert torch.equal(before[0][..., :kpt.start], after[0][..., :kpt.start])
+    assert all(torch.equal(b, a) for b, a in zip(before[1:], after[1:]))
+    with torch.no_grad():
+        fused = YOLOPose(config).eval()
+        fused.load_state_dict(model.state_dict())
+        fused.fuse()
+        for a, b in zip(model(x), fused(x)):
+            assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)
+    old = config.to_dict()
+    del old["kpt_detail"]
+    assert ModelConfig.from_dict(old) == base and YOLOPose(base).detail is None
+    with pytest.raises(ValueError, match="kpt_detail"):
+        YOLOPose(replace(base, kpt_detail=-1))
+
+
 def test_unknown_preset_lists_the_choices():
     with pytest.raises(ValueError, match="yolo-pc-n"):
         preset("yolo-pc-xl")

@@ -56,11 +56,13 @@ class KeypointHead(nn.Module):
         tower_depth: 3x3 convs in each keypoint tower (6 in YOLOv7-pose).
         tower: the kind of keypoint tower, ``depthwise`` (YOLOv7-pose) or ``dense``
             (:func:`keypoint_tower`).
+        detail: channels of the finer features that the first level's keypoint tower sees
+            beside that level's own (``forward``'s ``detail``); 0: none.
     """
 
     def __init__(self, channels: tuple[int, ...], num_anchors: int = 3, num_classes: int = 2,
                  num_keypoints: int = 6, strides: tuple[float, ...] = (8, 16, 32, 64),
-                 tower_depth: int = 6, tower: str = "depthwise") -> None:
+                 tower_depth: int = 6, tower: str = "depthwise", detail: int = 0) -> None:
         super().__init__()
         self.num_anchors = num_anchors
         self.num_classes = num_classes
@@ -72,8 +74,9 @@ class KeypointHead(nn.Module):
         self.implicit_add = nn.ModuleList(ImplicitAdd(c) for c in channels)
         self.implicit_mul = nn.ModuleList(ImplicitMul(self.det_outputs * num_anchors)
                                           for _ in channels)
-        self.kpt = nn.ModuleList(keypoint_tower(c, self.kpt_outputs * num_anchors, tower_depth,
-                                                tower) for c in channels)
+        self.kpt = nn.ModuleList(
+            keypoint_tower(c + (detail if i == 0 else 0), self.kpt_outputs * num_anchors,
+                           tower_depth, tower) for i, c in enumerate(channels))
         self._init_biases(strides)
 
     @property
@@ -87,16 +90,17 @@ class KeypointHead(nn.Module):
             bias[:, 4] += math.log(8 / (640 / stride) ** 2)
             bias[:, 5:] += math.log(0.6 / (self.num_classes - 0.99))
 
-    def forward(self, features: list[torch.Tensor],
-                channels_first: bool = False) -> list[torch.Tensor]:
+    def forward(self, features: list[torch.Tensor], channels_first: bool = False,
+                detail: torch.Tensor | None = None) -> list[torch.Tensor]:
         """features: (B, ch_l, H_l, W_l) per level -> (B, A, H_l, W_l, NO) per level, or with
         ``channels_first`` (B, A, NO, H_l, W_l): the same numbers before the permute, which the
-        ONNX export decodes without a transpose per level."""
+        ONNX export decodes without a transpose per level. detail: (B, detail, H_0, W_0), the
+        first level's extra keypoint features (when the head was built with ``detail``)."""
         outputs = []
         for i, x in enumerate(features):
             b, _, h, w = x.shape
             det = self.implicit_mul[i](self.det[i](self.implicit_add[i](x)))
-            kpt = self.kpt[i](x)
+            kpt = self.kpt[i](x if i or detail is None else torch.cat((x, detail), 1))
             det = det.view(b, self.num_anchors, self.det_outputs, h, w)
             kpt = kpt.view(b, self.num_anchors, self.kpt_outputs, h, w)
             maps = torch.cat((det, kpt), 2)

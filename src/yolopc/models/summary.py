@@ -25,7 +25,10 @@ def layer_groups(model: YOLOPose) -> list[tuple[str, str]]:
     groups = [("stem", "backbone.stem")]
     groups += [(f"stage {i + 1} (stride {2 ** (i + 2)})", f"backbone.stages.{i}")
                for i in range(len(model.backbone.stages))]
-    groups += [("neck: SPPCSPC", "neck.spp"), ("neck: PAN", "neck"), ("head", "head")]
+    groups += [("neck: SPPCSPC", "neck.spp"), ("neck: PAN", "neck")]
+    if model.detail is not None:
+        groups.append(("keypoint detail", "detail"))
+    groups.append(("head", "head"))
     return groups
 
 

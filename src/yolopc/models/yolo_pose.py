@@ -95,6 +95,10 @@ class ModelConfig:
     kpt_tower: str = "depthwise"
     """The keypoint branch: ``depthwise`` (YOLOv7-pose's tower) or ``dense`` (full 3x3 convs,
     as YOLOv8-pose; :func:`~yolopc.models.head.keypoint_tower`)."""
+    kpt_detail: int = 0
+    """Channels of stride-4 detail that the finest level's keypoint towers also see (the
+    stride-4 stage folded to stride 8 by space-to-depth and a 1x1 conv); 0: none, as the
+    paper."""
     num_levels: int = 4
     stem: str = "reorg"
     channel_multiple: int = 8
@@ -213,12 +217,13 @@ class Backbone(nn.Module):
             self.stages.append(nn.Sequential(*blocks))
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Every stage's output, strides 4 to 64 (the neck takes them from stride 8 on)."""
         x = self.stem(x)
         features = []
         for stage in self.stages:
             x = stage(x)
             features.append(x)
-        return features[1:]  # every stage but the stride-4 one feeds the neck
+        return features
 
 
 class Neck(nn.Module):
@@ -303,9 +308,15 @@ class YOLOPose(nn.Module):
 
         self.backbone = Backbone(backbone_widths, conv, chain_convs, config.stem)
         self.neck = Neck(backbone_widths[2:], neck_widths, chain_depth, conv, attention)
+        if config.kpt_detail < 0:
+            raise ValueError(f"kpt_detail {config.kpt_detail}: give 0 or more channels")
+        self.detail = None
+        if config.kpt_detail:  # stride 4 -> stride 8: (B, c, H/4, W/4) -> (B, detail, H/8, W/8)
+            self.detail = nn.Sequential(ReOrg(), Conv(4 * backbone_widths[1], config.kpt_detail,
+                                                      1, 1))
         self.head = KeypointHead(tuple(2 * c for c in neck_widths), 3, config.num_classes,
                                  config.num_keypoints, strides, config.tower_depth,
-                                 config.kpt_tower)
+                                 config.kpt_tower, config.kpt_detail)
         self.register_buffer("strides", torch.tensor(strides, dtype=torch.float32))
         self.register_buffer("anchors", torch.tensor(config.anchors[:levels], dtype=torch.float32)
                              .view(levels, -1, 2))
@@ -313,7 +324,9 @@ class YOLOPose(nn.Module):
     def forward(self, images: torch.Tensor, channels_first: bool = False) -> list[torch.Tensor]:
         """images: (B, 3, H, W) in 0-1 -> (B, 3, H / s, W / s, NO) per stride ``s``, or with
         ``channels_first`` (B, 3, NO, H / s, W / s), the same numbers before the head's permute."""
-        return self.head(self.neck(self.backbone(images)), channels_first)
+        features = self.backbone(images)
+        detail = None if self.detail is None else self.detail(features[0])
+        return self.head(self.neck(features[1:]), channels_first, detail)
 
     def set_anchors(self, anchors: torch.Tensor) -> None:
         """Replace the anchors ((L, 3, 2) pixels), e.g. after fitting them to a dataset."""

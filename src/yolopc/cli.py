@@ -53,15 +53,16 @@ def add_synth(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--difficulty", choices=("easy", "normal", "hard"), default="normal")
     p.add_argument("--embed-images", action="store_true",
                    help="store the image in each JSON's imageData, as Labelme does by default")
+    p.add_argument("--broad", action="store_true", help="each image its own difficulty, camera "
+                   "distance, tilt, blur, noise and grade mix (for pretraining; docs/data.md)")
     p.set_defaults(func=run_synth)
 
 
 def run_synth(args: argparse.Namespace) -> int:
     from yolopc.data.synth import synthesize
 
-    summary = synthesize(args.out, args.images, seed=args.seed, size=args.size,
-                         difficulty=args.difficulty, embed_images=args.embed_images,
-                         progress=True)
+    summary = synthesize(args.out, args.images, args.seed, args.size, args.difficulty,
+                         args.embed_images, progress=True, broad=args.broad)
     print(json.dumps(summary, indent=1, default=str))
     return 0
 

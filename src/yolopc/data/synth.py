@@ -27,10 +27,9 @@ from __future__ import annotations
 import base64
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from yolopc import schema
@@ -39,6 +38,7 @@ from yolopc.data.synth_shapes import (
     ShootShape,
     design_shoot,
     direction,
+    expose_photo,
     old_leaf_blade,
     old_leaf_colour,
     paint_background,
@@ -47,6 +47,7 @@ from yolopc.data.synth_shapes import (
     scaled_colour,
     shoot_colours,
 )
+from yolopc.data.synth_variety import Variety, broad_variety, shoot_grade
 from yolopc.progress import progress_bar
 
 LABELME_VERSION = "5.4.1"
@@ -62,12 +63,13 @@ SHOOT_LENGTH_MM = (25.0, 60.0)
 """Real length of a shoot's overall pose line (picking point -> bud top)."""
 OLD_LEAF_LENGTH_MM = (40.0, 85.0)
 CANOPY_BOTTOM_MM = (730.0, 750.0)
-"""Depth of the canopy surface at the bottom edge; it leans away to about 1.33x at the top."""
-CANOPY_TILT = 0.14
+"""Depth of the canopy surface at the bottom edge (at the default camera distance); it leans
+away to about 1.33x at the top with the default tilt (``Variety.tilt``)."""
 MAX_OCCLUSION = 0.60
 LIGHTING_BLOCK = 4
 """Every block of this many consecutive images covers all lighting bins."""
 _LIGHTING_STREAM = 1
+_VARIETY_STREAM = 2
 """Third seed word of a block's lighting generator, so that it never equals an image's."""
 _PLACEMENT_TRIES = 30
 _MAX_BOX_OVERLAP = 0.3
@@ -164,22 +166,26 @@ def lighting_for(index: int, seed: int) -> str:
 
 
 def generate_scene(index: int, seed: int = 0, size: tuple[int, int] = (640, 480),
-                   difficulty: str = "normal") -> Scene:
-    """Draw image ``index`` of the synthetic set ``seed``; size is (width, height)."""
+                   difficulty: str = "normal", variety: Variety | None = None) -> Scene:
+    """Draw image ``index`` of the synthetic set ``seed``; size is (width, height); variety:
+    distance, tilt, blur, noise and grade mix (``synth_variety``; None: the defaults)."""
     _check_arguments(size, difficulty, seed)
     if not isinstance(index, (int, np.integer)) or index < 0:
         raise ValueError(f"index must be a non-negative integer, got {index!r}")
     rng = np.random.default_rng([seed, index])
+    variety = variety or Variety()
     settings = DIFFICULTIES[difficulty]
+    settings = replace(settings, blur_sigma=settings.blur_sigma * variety.blur,
+                       noise_sigma=settings.noise_sigma * variety.noise)
     width, height = size
     fx = FOCAL_PER_WIDTH * width
 
-    bush_depth = np.mean(CANOPY_BOTTOM_MM) * (1 + CANOPY_TILT)  # at the middle row
+    bush_depth = np.mean(CANOPY_BOTTOM_MM) * variety.distance * (1 + variety.tilt)  # middle row
     old_leaf_px = tuple(fx * mm / bush_depth for mm in OLD_LEAF_LENGTH_MM)
     bush, leaf_heights = paint_background(rng, size, old_leaf_px, settings.background_cover)
-    background_depth = _canopy_depth(rng, size, fx) - leaf_heights
-    shoots = _shoots(rng, size, fx, settings)
-    items = shoots + _occluders(rng, shoots, fx, settings)
+    background_depth = _canopy_depth(rng, size, fx, variety) - leaf_heights
+    shoots = _shoots(rng, size, fx, settings, variety)
+    items = shoots + _occluders(rng, shoots, fx, settings, variety.distance)
     items.sort(key=lambda item: item.depth_mm, reverse=True)  # far first: painter's order
     items = _without_heavy_occlusion(items)
 
@@ -198,7 +204,7 @@ def generate_scene(index: int, seed: int = 0, size: tuple[int, int] = (640, 480)
             ids[item.mask] = len(shoot_items)
 
     lighting = lighting_for(index, seed)
-    photo = _expose(image, rng, settings, lighting)
+    photo = expose_photo(image, rng, settings.blur_sigma, settings.noise_sigma, lighting)
     return Scene(
         image=photo,
         depth=np.round(depth).astype(np.uint16),
@@ -213,11 +219,13 @@ def generate_scene(index: int, seed: int = 0, size: tuple[int, int] = (640, 480)
 
 def synthesize(out: Path, images: int, seed: int = 0, size: tuple[int, int] = (640, 480),
                difficulty: str = "normal", embed_images: bool = False,
-               progress: bool = False) -> dict:
+               progress: bool = False, broad: bool = False) -> dict:
     """Write ``images`` synthetic photos with Labelme labels, depth maps and camera.json.
 
-    Returns a summary: images, shoots per class, images per lighting bin (measured on the
-    written JPEGs), shoots per occlusion level, and the folder written.
+    broad: every image draws its own difficulty and :class:`Variety` (``broad_variety``, from
+    ``(seed, index)`` alone; ``difficulty`` is then unused). Returns a summary: images, shoots
+    per class, images per lighting bin (measured on the written JPEGs), shoots per occlusion
+    level, images per difficulty, the range of camera distances, and the folder written.
     """
     if isinstance(images, bool) or not isinstance(images, (int, np.integer)) or images < 1:
         raise ValueError(f"images must be an integer of at least 1, got {images!r}")
@@ -230,10 +238,18 @@ def synthesize(out: Path, images: int, seed: int = 0, size: tuple[int, int] = (6
         "shoots": {name: 0 for name in schema.CLASS_NAMES},
         "lighting": {name: 0 for name, _, _ in schema.LIGHTING_BINS},
         "occlusion": {name: 0 for name, _, _ in schema.OCCLUSION_LEVELS},
+        "difficulty": {name: 0 for name in DIFFICULTIES},
+        "distance": [],
         "folder": str(out),
     }
+    distances: list[float] = []
     for index in progress_bar(range(images), enabled=progress, desc="synth", unit="image"):
-        scene = generate_scene(index, seed, size, difficulty)
+        drawn, variety = difficulty, Variety()
+        if broad:
+            drawn, variety = broad_variety(np.random.default_rng([seed, index, _VARIETY_STREAM]))
+        scene = generate_scene(index, seed, size, drawn, variety)
+        summary["difficulty"][drawn] += 1
+        distances.append(variety.distance)
         name = f"tea_{index:05d}"
         write_image(out / f"{name}.jpg", scene.image, JPEG_QUALITY)
         write_image(out / f"{name}_depth.png", scene.depth)
@@ -248,6 +264,7 @@ def synthesize(out: Path, images: int, seed: int = 0, size: tuple[int, int] = (6
             summary["shoots"][shoot.class_name] += 1
             level = schema.occlusion_level(shoot.occlusion)
             summary["occlusion"][level] = summary["occlusion"].get(level, 0) + 1
+    summary["distance"] = [round(min(distances), 3), round(max(distances), 3)]
     return summary
 
 
@@ -289,28 +306,31 @@ def _check_arguments(size: tuple[int, int], difficulty: str, seed: int) -> None:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
 
 
-def _canopy_depth(rng: np.random.Generator, size: tuple[int, int], fx: float) -> np.ndarray:
+def _canopy_depth(rng: np.random.Generator, size: tuple[int, int], fx: float,
+                  variety: Variety) -> np.ndarray:
     """(H, W) depth in mm of the canopy surface: a plane leaning away towards the top."""
     width, height = size
     rows = (np.arange(height) + 0.5 - height / 2) / fx  # normalised image y of each row
-    slope = CANOPY_TILT / (height / 2 / fx)  # the plane Z * (1 + slope * y) = constant
-    at_bottom = rng.uniform(*CANOPY_BOTTOM_MM)
-    depth = at_bottom * (1 + CANOPY_TILT) / (1 + slope * rows)
+    slope = variety.tilt / (height / 2 / fx)  # the plane Z * (1 + slope * y) = constant
+    at_bottom = rng.uniform(*CANOPY_BOTTOM_MM) * variety.distance
+    depth = at_bottom * (1 + variety.tilt) / (1 + slope * rows)
     return np.repeat(depth[:, None], width, axis=1).astype(np.float32)
 
 
 def _shoots(rng: np.random.Generator, size: tuple[int, int], fx: float,
-            settings: Difficulty) -> list[_Item]:
-    """Shoots of alternating class at distinct depths, placed inside the frame, few overlaps."""
+            settings: Difficulty, variety: Variety) -> list[_Item]:
+    """Shoots of alternating class (or ``variety.bud2_share``) at distinct depths, placed inside
+    the frame, few overlaps."""
     fewest, most = settings.shoots
     small_frame = float(np.clip(min(size) / 480, 0.5, 1.0))  # small frames: fewer shoots
     count = int(rng.integers(max(1, round(fewest * small_frame)),
                              max(1, round(most * small_frame)) + 1))
     first_class = int(rng.integers(2))
-    depths = rng.choice(np.arange(SHOOT_DEPTH_MM[0], SHOOT_DEPTH_MM[1] + 1), count, replace=False)
+    nearest, farthest = (round(mm * variety.distance) for mm in SHOOT_DEPTH_MM)
+    depths = rng.choice(np.arange(nearest, farthest + 1), count, replace=False)
     items, boxes = [], []
     for n, depth in enumerate(depths):
-        class_name = schema.CLASS_NAMES[(first_class + n) % 2]
+        class_name = shoot_grade(rng, variety, first_class, n)
         placed = _place_shoot(rng, class_name, int(depth), size, fx, boxes)
         if placed is None:
             continue
@@ -352,14 +372,14 @@ def _box_overlap(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _occluders(rng: np.random.Generator, shoots: list[_Item], fx: float,
-               settings: Difficulty) -> list[_Item]:
+               settings: Difficulty, distance: float) -> list[_Item]:
     """Old leaves a little in front of shoots, each over a random pixel of its shoot."""
     used_depths = {item.depth_mm for item in shoots}
     items = []
     for shoot in shoots:
         rows, cols = np.nonzero(shoot.mask)
         for _ in range(rng.poisson(settings.occluders_per_shoot)):
-            depth = shoot.depth_mm - int(rng.integers(15, 61))
+            depth = shoot.depth_mm - round(int(rng.integers(15, 61)) * distance)
             while depth in used_depths:
                 depth -= 1
             used_depths.add(depth)
@@ -417,32 +437,3 @@ def _truth(item: _Item, ids: np.ndarray, shoot_id: int) -> ShootTruth:
         length_mm=item.length_mm,
         mask=item.mask,
     )
-
-
-def _expose(image: np.ndarray, rng: np.random.Generator, settings: Difficulty,
-            lighting: str) -> np.ndarray:
-    """Blur, expose and add noise so that the mean grey lands inside the ``lighting`` bin.
-
-    The tone curve ``1 - (1 - x) ** e`` darkens (e < 1) or brightens (e > 1); e is found by
-    bisection on a subsample, aiming at the middle part of the bin.
-    """
-    low, high = next((lo, hi) for name, lo, hi in schema.LIGHTING_BINS if name == lighting)
-    target = low + (high - low) * rng.uniform(0.3, 0.7)
-    linear = cv2.GaussianBlur(image.astype(np.float32) / 255, (0, 0), settings.blur_sigma)
-    noise = rng.normal(0.0, settings.noise_sigma, image.shape).astype(np.float32)
-
-    def develop(exposure: float, step: int) -> np.ndarray:
-        toned = 255 * (1 - (1 - linear[::step, ::step]) ** exposure) + noise[::step, ::step]
-        return np.round(toned.clip(0, 255)).astype(np.uint8)
-
-    log_low, log_high = -6.0, 6.0
-    for _ in range(40):
-        log_exposure = (log_low + log_high) / 2
-        grey = mean_grey(develop(math.exp(log_exposure), 3))
-        if abs(grey - target) < 0.25:
-            break
-        if grey < target:
-            log_low = log_exposure
-        else:
-            log_high = log_exposure
-    return develop(math.exp(log_exposure), 1)

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from yolopc import schema
+from yolopc.data.imageio import mean_grey
 
 SUBPIXEL_BITS = 4
 _FIXED_ONE = 1 << SUBPIXEL_BITS
@@ -355,3 +356,32 @@ def paint_background(
     noise = rng.normal(0.0, 3.0, image.shape)
     image = (image + noise).clip(0, 255).astype(np.uint8)
     return cv2.GaussianBlur(image, (0, 0), rng.uniform(0.8, 1.3)), heights
+
+
+def expose_photo(image: np.ndarray, rng: np.random.Generator, blur_sigma: float,
+                 noise_sigma: float, lighting: str) -> np.ndarray:
+    """Blur, expose and add noise so that the mean grey lands inside the ``lighting`` bin.
+
+    The tone curve ``1 - (1 - x) ** e`` darkens (e < 1) or brightens (e > 1); e is found by
+    bisection on a subsample, aiming at the middle part of the bin.
+    """
+    low, high = next((lo, hi) for name, lo, hi in schema.LIGHTING_BINS if name == lighting)
+    target = low + (high - low) * rng.uniform(0.3, 0.7)
+    linear = cv2.GaussianBlur(image.astype(np.float32) / 255, (0, 0), blur_sigma)
+    noise = rng.normal(0.0, noise_sigma, image.shape).astype(np.float32)
+
+    def develop(exposure: float, step: int) -> np.ndarray:
+        toned = 255 * (1 - (1 - linear[::step, ::step]) ** exposure) + noise[::step, ::step]
+        return np.round(toned.clip(0, 255)).astype(np.uint8)
+
+    log_low, log_high = -6.0, 6.0
+    for _ in range(40):
+        log_exposure = (log_low + log_high) / 2
+        grey = mean_grey(develop(math.exp(log_exposure), 3))
+        if abs(grey - target) < 0.25:
+            break
+        if grey < target:
+            log_low = log_exposure
+        else:
+            log_high = log_exposure
+    return develop(math.exp(log_exposure), 1)

@@ -221,7 +221,7 @@ def add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", help="dataset.yaml (or its folder)")
     which = p.add_mutually_exclusive_group()
     which.add_argument("--model", help="preset to train from scratch (default yolo-pc-n)")
-    which.add_argument("--weights", help="checkpoint to start from")
+    which.add_argument("--weights", help="checkpoint to start from, or yolo-pc-n-synth (shipped)")
     p.add_argument("--config", type=Path, help="a YAML file of training settings")
     p.add_argument("--epochs", type=int)
     p.add_argument("--imgsz", type=int)

@@ -48,6 +48,7 @@ from yolopc.models.checkpoint import (
     save_checkpoint,
 )
 from yolopc.models.yolo_pose import YOLOPose, preset
+from yolopc.weights import SCRATCH
 
 
 def seed_everything(seed: int) -> None:
@@ -62,8 +63,10 @@ def run_folder(config: TrainConfig) -> Path:
 
 
 def build_model(config: TrainConfig) -> YOLOPose:
-    if config.weights:
-        return model_from_checkpoint(load_checkpoint(Path(config.weights)), config.weights)
+    """The network to train: from ``weights`` (a checkpoint, or shipped weights by name such as
+    ``yolo-pc-n-synth``), else a new ``model`` preset (also with ``weights`` none)."""
+    if config.weights and config.weights.lower() not in SCRATCH:
+        return model_from_checkpoint(load_checkpoint(config.weights), config.weights)
     return YOLOPose(preset(config.model))
 
 

@@ -17,6 +17,7 @@ import torch
 
 from yolopc import __version__, schema
 from yolopc.models.yolo_pose import ModelConfig, YOLOPose
+from yolopc.weights import resolve_weights
 
 FORMAT = "yolopc-checkpoint"
 FORMAT_VERSION = 1
@@ -59,10 +60,14 @@ def save_checkpoint(path: Path, checkpoint: dict[str, Any]) -> Path:
     return path
 
 
-def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Read a yolopc checkpoint with ``weights_only=True``; raise :class:`CheckpointError` for a
-    missing, truncated or foreign file."""
-    path = Path(path)
+def load_checkpoint(path: Path | str) -> dict[str, Any]:
+    """Read a yolopc checkpoint with ``weights_only=True`` (a path, or the name of weights
+    shipped in ``yolopc.weights``); raise :class:`CheckpointError` for a missing, truncated or
+    foreign file."""
+    try:
+        path = resolve_weights(path)
+    except FileNotFoundError as error:
+        raise CheckpointError(str(error)) from None
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
     try:

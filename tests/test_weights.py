@@ -1,0 +1,68 @@
+"""Weights shipped in the package and loaded by name (``yolopc.weights``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+import yolopc.weights as weights
+from yolopc import YOLOPC
+from yolopc.models.checkpoint import CheckpointError, checkpoint_dict, load_checkpoint
+from yolopc.models.yolo_pose import YOLOPose, preset
+from yolopc.weights import half_state, resolve_weights, state_sha256
+
+
+@pytest.fixture()
+def shipped_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """An install whose weights folder is ``tmp_path`` (empty until a test writes to it)."""
+    monkeypatch.setattr(weights, "FOLDER", tmp_path)
+    return tmp_path
+
+
+def test_a_path_is_a_path_and_a_missing_named_file_says_so(shipped_folder: Path) -> None:
+    assert resolve_weights("runs/train/weights/best.pt") == Path("runs/train/weights/best.pt")
+    with pytest.raises(CheckpointError, match="yolo-pc-n-synth: the named weights are not in"):
+        load_checkpoint("yolo-pc-n-synth")
+
+
+def test_named_float16_weights_load_by_name_into_a_float32_network(shipped_folder: Path) -> None:
+    torch.manual_seed(0)
+    model = YOLOPose(preset("yolo-pc-n")).eval()
+    checkpoint = checkpoint_dict(model, imgsz=320)
+    checkpoint["model_state"] = half_state(checkpoint["model_state"])
+    torch.save(checkpoint, shipped_folder / weights.NAMED_WEIGHTS["yolo-pc-n-synth"])
+    loaded = YOLOPC.load("yolo-pc-n-synth").model.eval()
+    assert all(p.dtype == torch.float32 for p in loaded.parameters())
+    images = torch.rand(1, 3, 128, 128)
+    with torch.no_grad():
+        for a, b in zip(model(images), loaded(images)):
+            assert torch.allclose(a, b, atol=2e-2, rtol=2e-2)  # float16 rounding only
+    # a file of that name in the working folder is a path, not the shipped weights
+    assert not weights.is_named(shipped_folder / "yolo-pc-n-synth.pt")
+
+
+def test_weights_hash_sees_any_change() -> None:
+    state = half_state(YOLOPose(preset("yolo-pc-n")).state_dict())
+    before = state_sha256(state)
+    assert state_sha256(dict(reversed(list(state.items())))) == before  # order-free
+    name = next(k for k, v in state.items() if v.is_floating_point())
+    state[name] = state[name].clone()
+    state[name].view(-1)[0] += 1
+    assert state_sha256(state) != before
+    assert all(v.dtype in (torch.float16, torch.int64) for v in state.values())
+
+
+def test_weights_none_trains_from_scratch_and_a_name_starts_from_the_shipped_file(
+        shipped_folder: Path) -> None:
+    from yolopc.config import TrainConfig
+    from yolopc.engine.fit import build_model
+
+    assert build_model(TrainConfig(weights="none")).config == preset("yolo-pc-n")
+    torch.manual_seed(1)
+    start = YOLOPose(preset("yolo-pc-n"))
+    torch.save(checkpoint_dict(start), shipped_folder / "yolo-pc-n-synth.pt")
+    built = build_model(TrainConfig(weights="yolo-pc-n-synth"))
+    assert all(torch.equal(a, b) for a, b in zip(start.state_dict().values(),
+                                                 built.state_dict().values()))

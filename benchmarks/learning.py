@@ -93,15 +93,16 @@ SETTINGS = ("data", "epochs", "imgsz", "batch", "workers", "threads", "seed", "m
 
 
 def synthetic_dataset(folder: Path, images: int, size: tuple[int, int], seed: int,
-                      test_count: int | None = None, augment: int = 0) -> Path:
-    """``images`` synthetic scenes (normal difficulty), converted with a test hold-out of
+                      test_count: int | None = None, augment: int = 0,
+                      difficulty: str = "normal") -> Path:
+    """``images`` synthetic scenes (of ``difficulty``), converted with a test hold-out of
     ``test_count`` scenes (default 12.5%) and 15% of the rest for val, the train split grown
     to ``augment`` images by the paper's offline augmentation when it is above 0 (the paper:
     630 originals to 1600); returns the dataset.yaml. Reused when it exists."""
     yaml_path = folder / "dataset" / "dataset.yaml"
     if yaml_path.exists():
         return yaml_path
-    synthesize(folder / "labelme", images, seed=seed, size=size, difficulty="normal")
+    synthesize(folder / "labelme", images, seed=seed, size=size, difficulty=difficulty)
     split = ({"test_count": test_count} if test_count is not None else {"test_ratio": 0.125})
     report = convert_labelme(folder / "labelme", folder / "dataset",
                              ConvertOptions(val_ratio=0.15, seed=seed, **split), progress=False)
@@ -489,6 +490,8 @@ def main() -> None:
                         help="make a synthetic dataset of N scenes in --work (reused)")
     parser.add_argument("--size", type=int, nargs=2, default=[640, 480], metavar=("W", "H"),
                         help="size of the synthetic scenes (default 640 480)")
+    parser.add_argument("--difficulty", choices=("easy", "normal", "hard"), default="normal",
+                        help="of the synthetic scenes (default normal)")
     parser.add_argument("--test-count", type=int, metavar="N",
                         help="synthetic scenes held out for test (default 12.5%%)")
     parser.add_argument("--augment", type=int, default=0, metavar="N",
@@ -534,7 +537,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     data = (args.data.resolve() if args.data else
             synthetic_dataset(args.work / "data", args.synth, tuple(args.size), args.seed,
-                              args.test_count, args.augment))
+                              args.test_count, args.augment, args.difficulty))
     if data.is_dir():
         data = data / "dataset.yaml"
     settings = {"data": str(data), "epochs": args.epochs, "imgsz": args.imgsz,

@@ -16,20 +16,13 @@ from yolopc.cli_deploy import (
     add_predict,
     add_serve,
     fraction,
+    frame_size,
     input_size,
     positive,
     whole,
 )
+from yolopc.cli_report import add_report
 from yolopc.demo_options import DemoOptions
-
-
-def _size(text: str) -> tuple[int, int]:
-    """``640x480`` -> (640, 480)."""
-    try:
-        width, height = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
-    return width, height
 
 
 def _sigmas(text: str) -> tuple[float, ...]:
@@ -49,7 +42,7 @@ def add_synth(sub: argparse._SubParsersAction) -> None:
     p.add_argument("out", type=Path, help="output folder")
     p.add_argument("--images", type=positive, default=16, help="number of images (default 16)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--size", type=_size, default=(640, 480), help="WxH (default 640x480)")
+    p.add_argument("--size", type=frame_size, default=(640, 480), help="WxH (default 640x480)")
     p.add_argument("--difficulty", choices=("easy", "normal", "hard"), default="normal")
     p.add_argument("--embed-images", action="store_true",
                    help="store the image in each JSON's imageData, as Labelme does by default")
@@ -383,7 +376,7 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--images", type=positive, default=d.images,
                    help=f"synthetic photos (default {d.images}; 12.5%% of them are the test "
                    "split)")
-    p.add_argument("--size", type=_size, default=d.size,
+    p.add_argument("--size", type=frame_size, default=d.size,
                    help=f"WxH (default {d.size[0]}x{d.size[1]})")
     p.add_argument("--imgsz", type=input_size, default=d.imgsz,
                    help=f"network input (default {d.imgsz})")
@@ -415,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"yolopc {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in (add_synth, add_convert, add_augment, add_analyze, add_train, add_val,
-                add_predict, add_export, add_serve, add_info, add_demo):
+                add_predict, add_export, add_serve, add_info, add_report, add_demo):
         add(sub)
     return parser
 

@@ -14,6 +14,15 @@ from pathlib import Path
 # --- argument types: a bad value is an argparse error naming the option ----------------
 
 
+def frame_size(text: str) -> tuple[int, int]:
+    """``640x480`` -> (640, 480)."""
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
+    return width, height
+
+
 def fraction(text: str) -> float:
     """A number from 0 to 1 (a confidence or an IoU)."""
     try:

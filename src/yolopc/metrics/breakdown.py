@@ -27,7 +27,9 @@ from yolopc.metrics.confusion import MISSED, grade_confusion
 from yolopc.metrics.detection import (
     MAX_DETECTIONS,
     ClassCandidates,
+    ClassOutcome,
     Detections,
+    average_precision,
     evaluate_images,
     prepare_image,
     summarise,
@@ -129,6 +131,24 @@ class Evaluator:
             _Image(image_id, lighting, gt, pred, occlusion,
                    prepare_image(gt, pred, self.sigmas, self.max_detections, gt_mm, pred_mm))
         )
+
+    def precision_curves(self) -> dict[str, dict[str, list[float]]]:
+        """Per class, the interpolated precision at IoU 0.5 (``box``) and OKS 0.5 (``pose``) at
+        each of the 101 recalls 0, 0.01 .. 1 (``RECALL_THRESHOLDS``): pycocotools' PR curve,
+        whose mean is AP50. A class without ground truth has no entry."""
+        images = sorted(self._images, key=lambda image: image.image_id)
+        outcomes = evaluate_images([(i.gt, i.pred, i.candidates) for i in images])
+        curves = {}
+        for k, name in enumerate(schema.CLASS_NAMES):
+            pooled = ClassOutcome.concatenate([image[k] for image in outcomes])
+            box = average_precision(pooled.scores, pooled.box_matched, pooled.box_ignored,
+                                    pooled.box_instances)
+            pose = average_precision(pooled.scores, pooled.pose_matched, pooled.pose_ignored,
+                                     pooled.pose_instances)
+            if box is not None:
+                curves[name] = {"box": box[0].tolist(),
+                                "pose": [] if pose is None else pose[0].tolist()}
+        return curves
 
     def compute(self) -> dict:
         """The metrics of every image added (see :func:`yolopc.metrics.detection.summarise`).

@@ -49,6 +49,9 @@ def test_a_backend_that_answers_the_labels_gets_a_perfect_page(synthetic_dataset
     images = page_images(page)
     assert {"precision_recall.png", "grade_confusion.png", "keypoint_deviation.png"} <= set(images)
     assert all((page.parent / name).is_file() for name in images)
+    lighting = {record.lighting for record in run.images}
+    assert {f"examples_lighting_{b}.png" for b in lighting} <= set(images)  # Fig 15
+    assert any(name.startswith("examples_occlusion_") for name in images)  # Fig 16
     numbers = json.loads((page.parent / "report.json").read_text())
     row = numbers["models"][0]
     assert row["box_AP50"] == pytest.approx(1.0) and row["NME"] == pytest.approx(0.0, abs=1e-4)

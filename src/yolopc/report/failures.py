@@ -176,3 +176,44 @@ def gallery_images(run: ModelRun, failures: list[Failure], out: Path,
         cv2.imwrite(str(path), grid)
         written[mode] = path
     return written
+
+
+EXAMPLES_PER_BUCKET = 3
+EXAMPLE_WIDTH = 260
+
+
+def _fit_width(image: np.ndarray, width: int = EXAMPLE_WIDTH) -> np.ndarray:
+    height = max(1, round(image.shape[0] * width / image.shape[1]))
+    return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
+
+
+def example_images(runs: list[ModelRun], out: Path) -> dict[str, dict[str, Path]]:
+    """Paper Figs 15-16: per lighting bin and per occlusion level, up to
+    ``EXAMPLES_PER_BUCKET`` images (the first in the split that have one), each a row of the
+    ground truth and every model's detections at its operating confidence. Returns
+    ``{"lighting": {bin: PNG}, "occlusion": {level: PNG}}``."""
+    records = runs[0].images if runs else []
+    buckets: dict[str, dict[str, list[int]]] = {"lighting": {}, "occlusion": {}}
+    for index, record in enumerate(records):
+        if record.lighting is not None:
+            buckets["lighting"].setdefault(record.lighting, []).append(index)
+        levels = {schema.occlusion_level(None if np.isnan(o) else float(o))
+                  for o in np.atleast_1d(record.gt.occlusion)}
+        for level in sorted(levels - {schema.OCCLUSION_UNKNOWN}):
+            buckets["occlusion"].setdefault(level, []).append(index)
+    written: dict[str, dict[str, Path]] = {"lighting": {}, "occlusion": {}}
+    for key, found in buckets.items():
+        for bucket, indices in found.items():
+            tiles = []
+            for index in indices[:EXAMPLES_PER_BUCKET]:
+                image = read_image(records[index].path)
+                tiles.append(_fit_width(draw_shoots(image, records[index].gt, labels=False)))
+                for run in runs:
+                    pred, keep = run.images[index].pred, run.images[index].pred.scores >= run.conf
+                    tiles.append(_fit_width(draw_predictions(image, Detections(
+                        pred.classes[keep], pred.scores[keep], pred.boxes[keep],
+                        pred.keypoints[keep]))))
+            path = out / f"examples_{key}_{bucket}.png"
+            cv2.imwrite(str(path), make_grid(tiles, cols=1 + len(runs), gap=6))
+            written[key][bucket] = path
+    return written

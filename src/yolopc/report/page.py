@@ -104,6 +104,21 @@ def failure_section(runs: list[ModelRun], out: Path) -> tuple[list[str], dict[st
     return parts, counts
 
 
+def example_section(runs: list[ModelRun], out: Path) -> list[str]:
+    """Paper Figs 15-16: examples per lighting bin and per occlusion level."""
+    parts = []
+    titles = {"lighting": "Examples by lighting (paper Fig 15)",
+              "occlusion": "Examples by occlusion (paper Fig 16)"}
+    names = ", ".join(html.escape(run.name) for run in runs)
+    for key, images in fail.example_images(runs, out).items():
+        parts += [f"<h2>{titles[key]}</h2>",
+                  f"<p class=rule>Each row: the ground truth, then {names}.</p>"]
+        for bucket, image in images.items():
+            parts += [f"<h3>{html.escape(bucket)}</h3>",
+                      f'<img src="{image.name}" alt="{key} {html.escape(bucket)}">']
+    return parts
+
+
 def report_data(runs: list[ModelRun], split: str, data: str) -> dict[str, Any]:
     """Every number on the page but the failure counts, as JSON."""
     return {
@@ -162,6 +177,7 @@ def write_report(runs: list[ModelRun], out: Path, split: str, data: str) -> Path
         "keypoint's mean offset.</p>",
         '<img src="keypoint_deviation.png" alt="keypoint deviation scatter">',
         *gallery,
+        *example_section(runs, out),
     ]
     assert all(path.is_file() for path in figures.values())
     page = out / "index.html"

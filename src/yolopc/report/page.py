@@ -26,7 +26,21 @@ from yolopc.report.figures import (
 STYLE = """body{font-family:sans-serif;margin:2em;max-width:1400px;color:#222}
 table{border-collapse:collapse;margin:0.6em 0 1.4em}td,th{border:1px solid #bbb;padding:3px 8px;
 text-align:right}th{background:#eee}td:first-child,th:first-child{text-align:left}
-img{max-width:100%;border:1px solid #ddd}p.rule{color:#555;font-size:0.9em}"""
+img{max-width:100%;border:1px solid #ddd}p.rule{color:#555;font-size:0.9em}
+p.warn{color:#b00;font-weight:bold}"""
+CHECK_IMAGES = """window.addEventListener("load", () => {
+  const bad = [...document.images].filter(i => !i.complete || i.naturalWidth === 0);
+  document.body.dataset.missingImages = bad.length;
+  if (bad.length) {
+    const note = document.createElement("p");
+    note.className = "warn";
+    note.textContent = bad.length + " image(s) did not load: " +
+      bad.map(i => i.getAttribute("src")).join(", ");
+    document.body.prepend(note);
+  }
+});"""
+"""Once the page has loaded, it says on itself how many of its images did not load
+(``data-missing-images`` on the body, and a warning at the top when there are any)."""
 
 
 def _number(value: Any, digits: int = 3) -> str:
@@ -182,6 +196,6 @@ def write_report(runs: list[ModelRun], out: Path, split: str, data: str) -> Path
     assert all(path.is_file() for path in figures.values())
     page = out / "index.html"
     page.write_text("<!DOCTYPE html><html><head><meta charset=utf-8><title>yolopc report"
-                    f"</title><style>{STYLE}</style></head><body>{''.join(parts)}"
-                    "</body></html>")
+                    f"</title><style>{STYLE}</style><script>{CHECK_IMAGES}</script></head>"
+                    f"<body>{''.join(parts)}</body></html>")
     return page

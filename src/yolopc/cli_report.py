@@ -19,6 +19,12 @@ def add_report(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("report"), help="folder (default report/)")
     p.add_argument("--imgsz", type=input_size, help="input size (default: each model's)")
     p.add_argument("--threads", type=positive)
+    p.add_argument("--cam-images", type=int, default=3,
+                   help="images with Grad-CAM heatmaps (default 3; 0: none)")
+    p.add_argument("--cam-level", type=int, default=0, help="output level of the heatmaps "
+                   "(0: the finest, stride 8)")
+    p.add_argument("--cam-keypoint", default="picking_point",
+                   help="keypoint whose confidence the second heatmap follows")
     p.add_argument("--json", action="store_true", help="also print the numbers as JSON")
     p.set_defaults(func=run_report)
 
@@ -40,7 +46,8 @@ def run_report(args: argparse.Namespace) -> int:
     names = [f"{n} ({i + 1})" if names.count(n) > 1 else n for i, n in enumerate(names)]
     runs = [collect(w, args.data, args.split, args.imgsz, args.threads, name=n)
             for w, n in zip(args.weights, names)]
-    page = write_report(runs, args.out, args.split, str(args.data))
+    cam = {"images": args.cam_images, "level": args.cam_level, "keypoint": args.cam_keypoint}
+    page = write_report(runs, args.out, args.split, str(args.data), cam)
     if args.json:
         print(json.dumps(json.loads((args.out / "report.json").read_text())["models"]))
     print(f"report: {page}")

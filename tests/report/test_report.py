@@ -150,6 +150,7 @@ def test_report_command_writes_the_page_and_its_json(synthetic_dataset, tmp_path
     models = json.loads(printed.splitlines()[0])
     assert models[0]["model"] == "exp" and models[0]["params_M"] > 1.0
     assert (out / "index.html").is_file() and (out / "report.json").is_file()
+    assert "gradcam.png" in page_images(out / "index.html")  # a checkpoint gets heatmaps
     assert main(["report", "--weights", str(tmp_path / "nothing.pt"), "--data",
                  str(synthetic_dataset), "--out", str(out)]) == 2
     assert "nothing.pt" in capsys.readouterr().err

@@ -148,8 +148,30 @@ def report_data(runs: list[ModelRun], split: str, data: str) -> dict[str, Any]:
     }
 
 
-def write_report(runs: list[ModelRun], out: Path, split: str, data: str) -> Path:
-    """Write ``out/index.html``, its figures and ``out/report.json``; returns the page."""
+def cam_section(runs: list[ModelRun], out: Path, cam: dict[str, Any]) -> list[str]:
+    """Paper Fig 13: Grad-CAM heat of the checkpoints (``cam``: images, level, keypoint)."""
+    from yolopc.report.gradcam import cam_grid
+
+    path, names = cam_grid(runs, out, cam.get("images", 3), cam.get("level", 0),
+                           cam.get("keypoint", "picking_point"))
+    if path is None:
+        return []
+    who, keypoint = html.escape(", ".join(names)), html.escape(cam.get("keypoint",
+                                                                        "picking_point"))
+    return ["<h2>Grad-CAM (paper Fig 13)</h2>",
+            f"<p class=rule>Each row: the network's input, then for {who} the heat of its "
+            f"objectness and of its {keypoint} confidence on output level "
+            f"{cam.get('level', 0)} (the neck's output conv), "
+            "Grad-CAM: activations weighted by the mean gradient of the target, positive part, "
+            "scaled to 0-1 per map. Exported models have no gradients and are left out.</p>",
+            f'<img src="{path.name}" alt="Grad-CAM heatmaps">']
+
+
+def write_report(runs: list[ModelRun], out: Path, split: str, data: str,
+                 cam: dict[str, Any] | None = None) -> Path:
+    """Write ``out/index.html``, its figures and ``out/report.json``; returns the page.
+    ``cam``: Grad-CAM settings (``images``, ``level``, ``keypoint``); ``{"images": 0}``
+    leaves the heatmaps out."""
     out.mkdir(parents=True, exist_ok=True)
     figures = {"precision_recall.png": precision_recall_figure(runs, out / "precision_recall.png"),
                "grade_confusion.png": confusion_figure(runs, out / "grade_confusion.png"),
@@ -190,6 +212,7 @@ def write_report(runs: list[ModelRun], out: Path, split: str, data: str) -> Path
         "over sqrt(w h) of its true box (top) and in pixels (bottom); a cross marks each "
         "keypoint's mean offset.</p>",
         '<img src="keypoint_deviation.png" alt="keypoint deviation scatter">',
+        *(cam_section(runs, out, cam or {}) if (cam or {}).get("images", 3) else []),
         *gallery,
         *example_section(runs, out),
     ]

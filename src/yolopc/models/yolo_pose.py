@@ -99,6 +99,9 @@ class ModelConfig:
     """Channels of stride-4 detail that the finest level's keypoint towers also see (the
     stride-4 stage folded to stride 8 by space-to-depth and a 1x1 conv); 0: none, as the
     paper."""
+    kpt_detail_detach: bool = False
+    """The detail reads the stride-4 stage without passing its gradient back: the keypoint
+    loss then trains the detail's conv but not the backbone through it."""
     num_levels: int = 4
     stem: str = "reorg"
     channel_multiple: int = 8
@@ -325,7 +328,10 @@ class YOLOPose(nn.Module):
         """images: (B, 3, H, W) in 0-1 -> (B, 3, H / s, W / s, NO) per stride ``s``, or with
         ``channels_first`` (B, 3, NO, H / s, W / s), the same numbers before the head's permute."""
         features = self.backbone(images)
-        detail = None if self.detail is None else self.detail(features[0])
+        detail = None
+        if self.detail is not None:
+            stride4 = features[0].detach() if self.config.kpt_detail_detach else features[0]
+            detail = self.detail(stride4)
         return self.head(self.neck(features[1:]), channels_first, detail)
 
     def set_anchors(self, anchors: torch.Tensor) -> None:

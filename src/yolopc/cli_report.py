@@ -43,6 +43,7 @@ def run_report(args: argparse.Namespace) -> int:
     from yolopc.report.page import write_report
 
     names = [model_name(w) for w in args.weights]
+    names = [Path(str(w)).name if names.count(n) > 1 else n for n, w in zip(names, args.weights)]
     names = [f"{n} ({i + 1})" if names.count(n) > 1 else n for i, n in enumerate(names)]
     runs = [collect(w, args.data, args.split, args.imgsz, args.threads, name=n)
             for w, n in zip(args.weights, names)]

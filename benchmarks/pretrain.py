@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import platform
 import subprocess
 import time
 from pathlib import Path
@@ -28,7 +27,7 @@ from typing import Any
 
 import torch
 
-from helpers import RESULTS, WORK
+from helpers import RESULTS, WORK, cpu_name
 from yolopc.config import TrainConfig
 from yolopc.data.convert import ConvertOptions, convert_labelme
 from yolopc.data.synth import synthesize
@@ -59,14 +58,6 @@ def corpus(folder: Path, images: int, seed: int, size: tuple[int, int]) -> Path:
     return yaml_path
 
 
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def commit() -> str | None:

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import subprocess
 import sys
 import time
@@ -21,7 +20,7 @@ from pathlib import Path
 
 import torch
 
-from helpers import RESULTS, WORK
+from helpers import RESULTS, WORK, cpu_name
 from yolopc.data.convert import ConvertOptions, convert_labelme
 from yolopc.data.synth import synthesize
 from yolopc.models.checkpoint import checkpoint_dict, save_checkpoint
@@ -40,11 +39,6 @@ def dataset(folder: Path, images: int) -> Path:
     return yaml_path
 
 
-def cpu_name() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return platform.processor() or platform.machine()
 
 
 def main() -> None:

@@ -1,9 +1,21 @@
 """Shared pieces of the benchmarks (not benchmarks themselves): where results and working
 folders go, and Ultralytics as an offline peer (``helpers.peers``)."""
 
+import platform
 from pathlib import Path
 
 RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results"
 """Where every benchmark writes its JSON (and figures) by default: the evidence the docs cite."""
 WORK = Path(__file__).resolve().parents[1] / "work"
 """Scratch folders of the benchmarks that train (datasets, runs): ignored by git."""
+
+
+def cpu_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), to print beside every timing."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()

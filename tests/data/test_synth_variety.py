@@ -114,3 +114,21 @@ def test_broad_corpus_covers_every_difficulty_and_the_distance_range(tmp_path: P
                  "--seed", "4"]) == 0
     capsys.readouterr()
     assert (again / "tea_00001.json").read_text() == (tmp_path / "tea_00001.json").read_text()
+
+
+def test_exposure_of_a_blurred_white_is_never_nan() -> None:
+    """Blurring pure white by some sigmas gives values a hair above 1 in float32 (2.5 does on
+    this image); the tone curve must not turn them into NaN pixels."""
+    import warnings
+
+    from yolopc.data.synth_shapes import expose_photo
+
+    image = np.full((96, 128, 3), 255, np.uint8)
+    image[40:60, 40:80] = 30
+    for lighting in ("low", "high"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # a NaN in the power or the cast raises
+            photo = expose_photo(image, np.random.default_rng(0), 2.5, 0.0, lighting)
+        assert photo.dtype == np.uint8
+        if lighting == "high":
+            assert photo[0, 0].min() > 200  # white stays white, not a black NaN pixel

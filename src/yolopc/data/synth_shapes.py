@@ -367,7 +367,8 @@ def expose_photo(image: np.ndarray, rng: np.random.Generator, blur_sigma: float,
     """
     low, high = next((lo, hi) for name, lo, hi in schema.LIGHTING_BINS if name == lighting)
     target = low + (high - low) * rng.uniform(0.3, 0.7)
-    linear = cv2.GaussianBlur(image.astype(np.float32) / 255, (0, 0), blur_sigma)
+    # a blurred white can come out a hair above 1 in float32, where the tone curve is NaN
+    linear = cv2.GaussianBlur(image.astype(np.float32) / 255, (0, 0), blur_sigma).clip(0, 1)
     noise = rng.normal(0.0, noise_sigma, image.shape).astype(np.float32)
 
     def develop(exposure: float, step: int) -> np.ndarray:

@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 
-from yolopc import schema
 from yolopc.data.formats import Shoots
 from yolopc.detections import Detections
 from yolopc.metrics.breakdown import Evaluator
@@ -142,7 +141,3 @@ def collect_backend(backend: Any, dataset: Any, name: str, weights: str = "",
     run.curves = evaluator.precision_curves()
     run.images_per_s = len(run.images) / seconds if seconds > 0 else None
     return run
-
-
-def class_name(class_id: int) -> str:
-    return schema.CLASS_NAMES[int(class_id)]

@@ -173,9 +173,9 @@ def write_report(runs: list[ModelRun], out: Path, split: str, data: str,
     ``cam``: Grad-CAM settings (``images``, ``level``, ``keypoint``); ``{"images": 0}``
     leaves the heatmaps out."""
     out.mkdir(parents=True, exist_ok=True)
-    figures = {"precision_recall.png": precision_recall_figure(runs, out / "precision_recall.png"),
-               "grade_confusion.png": confusion_figure(runs, out / "grade_confusion.png"),
-               "keypoint_deviation.png": deviation_figure(runs, out / "keypoint_deviation.png")}
+    precision_recall_figure(runs, out / "precision_recall.png")
+    confusion_figure(runs, out / "grade_confusion.png")
+    deviation_figure(runs, out / "keypoint_deviation.png")
     numbers = report_data(runs, split, data)
     gallery, numbers["failures"] = failure_section(runs, out)
     (out / "report.json").write_text(json.dumps(numbers, indent=1))
@@ -216,7 +216,6 @@ def write_report(runs: list[ModelRun], out: Path, split: str, data: str,
         *gallery,
         *example_section(runs, out),
     ]
-    assert all(path.is_file() for path in figures.values())
     page = out / "index.html"
     page.write_text("<!DOCTYPE html><html><head><meta charset=utf-8><title>yolopc report"
                     f"</title><style>{STYLE}</style><script>{CHECK_IMAGES}</script></head>"

@@ -32,3 +32,9 @@ class Detections:
 
     def __len__(self) -> int:
         return len(self.classes)
+
+    def select(self, keep: np.ndarray) -> Detections:
+        """The detections where the boolean or index array ``keep`` says so (as
+        ``Shoots.select``)."""
+        return Detections(self.classes[keep], self.scores[keep], self.boxes[keep],
+                          self.keypoints[keep])

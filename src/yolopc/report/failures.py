@@ -29,7 +29,6 @@ import numpy as np
 
 from yolopc import schema
 from yolopc.data.imageio import read_image
-from yolopc.detections import Detections
 from yolopc.metrics.keypoints import normalised_errors
 from yolopc.report.collect import ImageRecord, ModelRun
 from yolopc.viz.draw import draw_predictions, draw_shoots, make_grid
@@ -151,10 +150,7 @@ def failure_tile(run: ModelRun, failure: Failure) -> np.ndarray:
     gt = record.gt
     box = gt.boxes[failure.gt] if failure.gt is not None else record.pred.boxes[failure.det]
     truth = draw_shoots(image, gt, labels=False)
-    pred, keep = record.pred, record.pred.scores >= run.conf
-    shown = Detections(pred.classes[keep], pred.scores[keep], pred.boxes[keep],
-                       pred.keypoints[keep])
-    predicted = draw_predictions(image, shown)
+    predicted = draw_predictions(image, record.pred.select(record.pred.scores >= run.conf))
     tile = np.concatenate([_crop(truth, box), np.full((CROP_SIDE, 4, 3), 255, np.uint8),
                            _crop(predicted, box)], axis=1)
     caption = np.full((22, tile.shape[1], 3), 255, np.uint8)
@@ -209,10 +205,9 @@ def example_images(runs: list[ModelRun], out: Path) -> dict[str, dict[str, Path]
                 image = read_image(records[index].path)
                 tiles.append(_fit_width(draw_shoots(image, records[index].gt, labels=False)))
                 for run in runs:
-                    pred, keep = run.images[index].pred, run.images[index].pred.scores >= run.conf
-                    tiles.append(_fit_width(draw_predictions(image, Detections(
-                        pred.classes[keep], pred.scores[keep], pred.boxes[keep],
-                        pred.keypoints[keep]))))
+                    pred = run.images[index].pred
+                    shown = pred.select(pred.scores >= run.conf)
+                    tiles.append(_fit_width(draw_predictions(image, shown)))
             path = out / f"examples_{key}_{bucket}.png"
             cv2.imwrite(str(path), make_grid(tiles, cols=1 + len(runs), gap=6))
             written[key][bucket] = path

@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --upgrade pip
-	$(BIN)/python -m pip install -e ".[dev,serve]"
+	$(BIN)/python -m pip install -e ".[dev,serve,track]"
 	touch $(STAMP)
 
 demo: $(STAMP)

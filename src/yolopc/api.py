@@ -133,22 +133,9 @@ class YOLOPC:
         """
         import numpy as np
 
-        from yolopc.data.depth_maps import read_camera
-        from yolopc.inference.predictor import Predictor, TorchBackend
-
-        imgsz = imgsz or self.imgsz
-        schema.check_imgsz(imgsz)
-        if camera is not None and not isinstance(camera, dict):
-            camera = read_camera(camera)
-        key = (id(self.model), imgsz, device, dtype)
-        if self._backend_key != key:  # the fused copy is made once, not on every call
-            self._backend = TorchBackend(self.model, imgsz, device, dtype=dtype)
-            self._backend_key = key
-        from yolopc.inference.tta import FlipAugmented
-
-        backend = FlipAugmented(self._backend) if tta else self._backend
-        predictor = Predictor(backend, conf, iou, kpt_conf, max_det, batch,
-                              agnostic=agnostic, fuse_keypoints=fuse_keypoints)
+        predictor = self.predictor(conf, iou, kpt_conf, imgsz, device, batch, max_det, dtype,
+                                   agnostic, fuse_keypoints, tta)
+        camera = _camera(camera)
         if isinstance(depth, np.ndarray):
             if not isinstance(source, np.ndarray):
                 raise ValueError("a depth array goes with a single image array; for files "
@@ -157,6 +144,51 @@ class YOLOPC:
         sources = [source] if isinstance(source, (str, Path, np.ndarray)) else list(source)
         results = predictor.stream(sources, depth=depth, camera=camera)
         return results if stream else list(results)
+
+    def predictor(self, conf: float = 0.25, iou: float = 0.45, kpt_conf: float = 0.5,
+                  imgsz: int | None = None, device: str = "cpu", batch: int = 8,
+                  max_det: int = 300, dtype: str = "fp32", agnostic: bool = True,
+                  fuse_keypoints: float = FUSE_KEYPOINTS, tta: bool = False) -> Any:
+        """The :class:`~yolopc.inference.predictor.Predictor` that :meth:`predict` runs (the
+        arguments are its), for streaming use such as
+        ``TrackRun(model.predictor(conf=0.1)).stream("row.mp4")``."""
+        from yolopc.inference.predictor import Predictor, TorchBackend
+        from yolopc.inference.tta import FlipAugmented
+
+        imgsz = imgsz or self.imgsz
+        schema.check_imgsz(imgsz)
+        key = (id(self.model), imgsz, device, dtype)
+        if self._backend_key != key:  # the fused copy is made once, not on every call
+            self._backend = TorchBackend(self.model, imgsz, device, dtype=dtype)
+            self._backend_key = key
+        backend = FlipAugmented(self._backend) if tta else self._backend
+        return Predictor(backend, conf, iou, kpt_conf, max_det, batch,
+                         agnostic=agnostic, fuse_keypoints=fuse_keypoints)
+
+    def track(self, source: Any, conf: float = 0.1, iou: float = 0.45, kpt_conf: float = 0.5,
+              imgsz: int | None = None, device: str = "cpu", batch: int = 8,
+              depth: Any = None, camera: Any = None, tracker: str = "bytetrack",
+              min_frames: int | None = None, **tracker_options: Any) -> Any:
+        """Follow shoots across the frames of a video (or of a folder of frames): a
+        :class:`~yolopc.track.run.TrackRun` whose ``results`` hold each frame's
+        :class:`~yolopc.inference.results.Results` with ``track_ids``, and whose
+        ``document()`` is the ``tracks.json`` summary (one entry per shoot, its grade by vote,
+        its best view and picking point; counts per grade).
+
+        conf: the lowest detection confidence handed to the tracker; tracker and
+        ``tracker_options``: :class:`~yolopc.track.tracker.TrackerOptions` fields (``smooth``,
+        ``lost_frames``...); min_frames: frames a track needs to be counted (default
+        :data:`~yolopc.track.summary.MIN_TRACK_FRAMES`); depth, camera: as :meth:`predict`.
+        """
+        from yolopc.track.run import TrackRun
+        from yolopc.track.summary import MIN_TRACK_FRAMES
+        from yolopc.track.tracker import TrackerOptions
+
+        options = TrackerOptions(tracker=tracker, kpt_conf=kpt_conf, **tracker_options)
+        predictor = self.predictor(conf, iou, kpt_conf, imgsz, device, batch)
+        run = TrackRun(predictor, options, min_frames or MIN_TRACK_FRAMES)
+        sources = [source] if isinstance(source, (str, Path)) else list(source)
+        return run.run(sources, depth=depth, camera=_camera(camera))
 
     def export(self, format: str = "onnx", path: str | Path | None = None,
                imgsz: int | None = None, dynamic: bool = False, opset: int = 17,
@@ -190,3 +222,12 @@ class YOLOPC:
             float_modules = FLOAT_MODULES
         return quantize_onnx(written, data, images=calib_images, method=calib_method,
                              reduce_range=reduce_range, float_modules=float_modules)
+
+
+def _camera(camera: Any) -> dict[str, float] | None:
+    """Intrinsics from a dict, or read from a camera.json path."""
+    if camera is None or isinstance(camera, dict):
+        return camera
+    from yolopc.data.depth_maps import read_camera
+
+    return read_camera(camera)

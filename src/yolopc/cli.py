@@ -22,6 +22,7 @@ from yolopc.cli_deploy import (
     whole,
 )
 from yolopc.cli_report import add_report
+from yolopc.cli_track import add_track
 from yolopc.demo_options import DemoOptions
 
 
@@ -408,7 +409,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"yolopc {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in (add_synth, add_convert, add_augment, add_analyze, add_train, add_val,
-                add_predict, add_export, add_serve, add_info, add_report, add_demo):
+                add_predict, add_track, add_export, add_serve, add_info, add_report,
+                add_demo):
         add(sub)
     return parser
 

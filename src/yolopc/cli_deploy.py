@@ -70,9 +70,22 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
                        epilog="Exit status: 0 when every input was read, 1 when any could not "
                               "be (each is named on stderr; the others are still predicted), "
                               "2 for bad arguments.")
+    add_predict_arguments(p, conf=0.25, project="runs/predict")
+    p.add_argument("--track", action="store_true",
+                   help="follow shoots across video frames: `yolopc track` with these options")
+    from yolopc.cli_track import add_tracker_arguments
+
+    add_tracker_arguments(p)
+    p.set_defaults(func=run_predict)
+
+
+def add_predict_arguments(p: argparse.ArgumentParser, conf: float, project: str) -> None:
+    """The options of ``predict``, which ``track`` shares (with its own --conf and --project
+    defaults)."""
     p.add_argument("sources", nargs="+", help="image or video files, folders, globs")
     p.add_argument("--weights", type=Path, required=True, help="best.pt, or an exported .onnx")
-    p.add_argument("--conf", type=fraction, default=0.25, help="lowest shoot confidence (0.25)")
+    p.add_argument("--conf", type=fraction, default=conf,
+                   help=f"lowest shoot confidence ({conf:g})")
     p.add_argument("--iou", type=fraction, default=0.45, help="NMS IoU (0.45)")
     add_nms_options(p)
     p.add_argument("--kpt-conf", type=fraction, default=0.5,
@@ -88,12 +101,11 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--save-img", action="store_true", help="annotated images")
     p.add_argument("--save-labelme", action="store_true",
                    help="a Labelme JSON next to each image, to correct in Labelme")
-    p.add_argument("--project", default="runs/predict", help="output root (runs/predict)")
+    p.add_argument("--project", default=project, help=f"output root ({project})")
     p.add_argument("--name", default="exp", help="run name; exp2, exp3... when it exists")
     p.add_argument("--depth", type=Path, help="folder of depth maps NAME_depth.png (mm)")
     p.add_argument("--camera", type=Path, help="camera.json with fx, fy, cx, cy (with --depth)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no per-image lines")
-    p.set_defaults(func=run_predict)
 
 
 def add_nms_options(p: argparse.ArgumentParser) -> None:
@@ -120,17 +132,10 @@ def _add_dtype(p: argparse.ArgumentParser) -> None:
                    help="the device's half type: bf16 on a CPU, fp16 on a GPU")
 
 
-def run_predict(args: argparse.Namespace) -> int:
-    from yolopc.config import numbered_folder
-    from yolopc.data.depth_maps import read_camera
+def predictor_from_args(args: argparse.Namespace, keep_images: bool):
+    """The backend and :class:`Predictor` that predict's (and track's) options describe."""
     from yolopc.inference.predictor import Predictor, load_backend, set_input_size
-    from yolopc.inference.sources import count_frames, expand_sources
-    from yolopc.inference.writer import PredictionWriter
-    from yolopc.progress import progress_bar
 
-    if (args.depth is None) != (args.camera is None):
-        raise ValueError("--depth and --camera go together")
-    camera = read_camera(args.camera) if args.camera else None
     backend = load_backend(args.weights, args.backend or "auto", args.device, args.threads,
                            args.dtype)
     if not args.quiet and getattr(backend, "dtype_timings", None):
@@ -141,16 +146,33 @@ def run_predict(args: argparse.Namespace) -> int:
         from yolopc.inference.tta import FlipAugmented
 
         backend = FlipAugmented(backend)
-    predictor = Predictor(backend, args.conf, args.iou, args.kpt_conf, args.max_det, args.batch,
-                          keep_images=args.save_img, agnostic=args.agnostic,
-                          fuse_keypoints=args.fuse_keypoints)
+    return Predictor(backend, args.conf, args.iou, args.kpt_conf, args.max_det, args.batch,
+                     keep_images=keep_images, agnostic=args.agnostic,
+                     fuse_keypoints=args.fuse_keypoints)
+
+
+def run_predict(args: argparse.Namespace) -> int:
+    from yolopc.config import numbered_folder
+    from yolopc.data.depth_maps import read_camera
+    from yolopc.inference.sources import count_frames, expand_sources
+    from yolopc.inference.writer import PredictionWriter
+    from yolopc.progress import progress_bar
+
+    if args.track:
+        from yolopc.cli_track import run_track
+
+        return run_track(args)
+    if (args.depth is None) != (args.camera is None):
+        raise ValueError("--depth and --camera go together")
+    camera = read_camera(args.camera) if args.camera else None
+    predictor = predictor_from_args(args, keep_images=args.save_img or args.save_video)
     items = expand_sources(args.sources)
-    saving = args.save_json or args.save_img
+    saving = args.save_json or args.save_img or args.save_video
     folder = numbered_folder(args.project, args.name) if saving else None
     failed: list[str] = []
     shoots = frames = 0
     with PredictionWriter(folder or Path(args.project), args.save_json, args.save_img,
-                          args.save_labelme) as writer:
+                          args.save_labelme, args.save_video, args.fps or 30.0) as writer:
         bar = progress_bar(total=count_frames(items), enabled=not args.quiet,
                            desc="predicting", unit="img", dynamic_ncols=True)
         for result in predictor.stream(items, depth=args.depth, camera=camera,

@@ -275,11 +275,14 @@ class Predictor:
         """Results frame by frame over files, folders, globs, videos and arrays.
 
         depth: a folder of depth maps (see :func:`find_depth`), used with ``camera``. Frames that
-        cannot be read are passed to ``on_error(frame)`` (default: raise ``ValueError``).
+        cannot be read are passed to ``on_error(frame)`` (default: raise ``ValueError``), after
+        the results of every frame before them.
         """
         pending: list[Frame] = []
         for frame in iter_frames(sources, None if self.keep_images else self.imgsz):
             if frame.error:
+                yield from self._run(pending, depth, camera)  # results stay in frame order
+                pending = []
                 if on_error is None:
                     raise ValueError(frame.error)
                 on_error(frame)

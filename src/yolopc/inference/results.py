@@ -10,7 +10,8 @@ The JSON of one image follows docs/design.md section 7 and the JSON Schema shipp
                  "pose": {"overall_angle_deg": ..., "leaf1_spread_deg": ..., ...},
                  "picking_point": [x, y] | null,
                  "picking_point_3d_mm": [X, Y, Z] | null,
-                 "pose_3d": {...} | null}]}
+                 "pose_3d": {...} | null,
+                 "track_id": 12 | null}]}                               # yolopc track only
 
 Pixels are those of the original image (x right, y down). This module needs no torch.
 """
@@ -53,7 +54,9 @@ class Results:
     shoots: :class:`~yolopc.detections.Detections` in original pixels;
     kpt_conf: keypoints below this confidence are reported but count as missing for the pose;
     depth / camera: optional (H, W) depth map in mm and pinhole intrinsics for 3D;
-    original: the (H, W, 3) uint8 BGR image, kept for :meth:`plot` (may be ``None``).
+    original: the (H, W, 3) uint8 BGR image, kept for :meth:`plot` (may be ``None``);
+    track_ids: (M,) int track ids when the frame went through a tracker (``yolopc track``;
+    -1: no confirmed track yet), else ``None``.
     """
 
     image: str
@@ -65,6 +68,7 @@ class Results:
     depth: np.ndarray | None = field(default=None, repr=False)
     camera: dict[str, float] | None = None
     original: np.ndarray | None = field(default=None, repr=False)
+    track_ids: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.shoots)
@@ -96,9 +100,9 @@ class Results:
     def shoot_records(self) -> list[dict[str, Any]]:
         """One JSON-ready dict per shoot (see the module docstring)."""
         records = []
-        for class_id, score, box, keypoints, pose in zip(
+        for row, (class_id, score, box, keypoints, pose) in enumerate(zip(
             self.classes, self.scores, self.boxes, self.keypoints, self.poses()
-        ):
+        )):
             class_id = int(class_id)
             owned = schema.CLASS_KEYPOINT_MASK[class_id]
             named = {name: [round(float(keypoints[i, 0]), 2), round(float(keypoints[i, 1]), 2),
@@ -117,6 +121,9 @@ class Results:
                 "picking_point_3d_mm": None,
                 "pose_3d": None,
             }
+            if self.track_ids is not None:
+                track_id = int(self.track_ids[row])
+                record["track_id"] = track_id if track_id > 0 else None
             if self.depth is not None and self.camera is not None:
                 pose_3d = shoot_3d(class_id, keypoints, self.depth, self.camera, self.kpt_conf)
                 record["picking_point_3d_mm"] = pose_3d["picking_point_3d_mm"]
@@ -139,7 +146,8 @@ class Results:
         if canvas is None:
             raise ValueError(f"{self.image}: no image kept to draw on; pass image=...")
         angles = [pose["overall_angle_deg"] for pose in self.poses()]
-        return draw_predictions(canvas, self.shoots, self.kpt_conf, angles, line_width)
+        return draw_predictions(canvas, self.shoots, self.kpt_conf, angles, line_width,
+                                self.track_ids)
 
     def save(self, path: str | Path) -> Path:
         """Write the annotated image to ``path`` (format from the suffix)."""

@@ -99,30 +99,44 @@ def _check_array(array: np.ndarray, name: str) -> np.ndarray:
     return array
 
 
+MAX_FAILED_FRAMES = 5
+"""Consecutive frames that fail to decode before a video is taken to end there."""
+
+
 def read_video(path: Path) -> Iterator[Frame]:
-    """Every frame of a video file; one error frame when it cannot be opened, and one after
-    the last frame when the file ends more than a frame short of the count its header declares
-    (a truncated file; containers may round the count by one)."""
+    """Every frame of a video file, with its index. A frame that fails to decode in the
+    middle (a damaged packet) is yielded as an error frame of its index and reading goes on;
+    after :data:`MAX_FAILED_FRAMES` failures in a row the video is taken to end. One error frame
+    when the file cannot be opened, and one after the last frame when the file ends more than a
+    frame short of the count its header declares (a truncated file; containers may round the
+    count by one)."""
     capture = cv2.VideoCapture(str(path))
     if not capture.isOpened():
         yield Frame(str(path), path, None, None, f"{path}: cannot open the video")
         return
     declared = int(capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-    index = 0
+    index = failed = decoded = 0  # next frame's index; failures in a row; frames read
     try:
         while True:
             ok, image = capture.read()
-            if not ok:
+            if ok:
+                for lost in range(index - failed, index):  # reported once decoding resumes
+                    yield Frame(str(path), path, lost, None,
+                                f"{path}: frame {lost} could not be decoded; skipped")
+                yield Frame(str(path), path, index, image)
+                index, failed, decoded = index + 1, 0, decoded + 1
+                continue
+            if index >= declared - 1 or failed >= MAX_FAILED_FRAMES:
                 break
-            yield Frame(str(path), path, index, image)
-            index += 1
+            index, failed = index + 1, failed + 1
     finally:
         capture.release()
-    if index == 0:
+    last = index - failed  # frames up to the last one decoded
+    if decoded == 0:
         yield Frame(str(path), path, None, None, f"{path}: the video holds no readable frame")
-    elif index < declared - 1:
+    elif last < declared - 1:
         yield Frame(str(path), path, None, None,
-                    f"{path}: read {index} of the {declared} frames its header declares "
+                    f"{path}: read {last} of the {declared} frames its header declares "
                     "(truncated?)")
 
 

@@ -40,10 +40,12 @@ def draw_shoots(
     scores: Sequence[float] | None = None,
     line_width: int | None = None,
     labels: bool = True,
+    tags: Sequence[str] | None = None,
 ) -> np.ndarray:
     """A copy of the image with every shoot drawn; the input is left unchanged.
 
     Boxes in the class colour with the class name (and score, when ``scores`` (N,) is given);
+    ``tags`` (N,), e.g. ``#12`` track ids, go before the class name;
     the class's pose lines in their colours; keypoints as circles in their paper colours, filled
     when visible, hollow when occluded. Absent keypoints, and slots the class does not own, are
     never drawn. Keypoints go on top of lines, lines on top of boxes.
@@ -59,6 +61,8 @@ def draw_shoots(
         cv2.rectangle(canvas, (x1, y1), (x2, y2), colour, thickness)
         if labels:
             text = name if scores is None else f"{name} {scores[index]:.2f}"
+            if tags is not None and tags[index]:
+                text = f"{tags[index]} {text}"
             _draw_label(canvas, text, (x1, y1), colour, thickness)
 
     for class_id, keypoints in zip(shoots.classes, shoots.keypoints):
@@ -87,8 +91,10 @@ def draw_shoots(
 
 def draw_predictions(image_bgr: np.ndarray, detections: Detections, kpt_conf: float = 0.5,
                      angles: Sequence[float | None] | None = None,
-                     line_width: int | None = None) -> np.ndarray:
-    """A copy of the image with predicted shoots: boxes with grade and confidence, keypoints
+                     line_width: int | None = None,
+                     track_ids: Sequence[int] | None = None) -> np.ndarray:
+    """A copy of the image with predicted shoots: boxes with grade and confidence (and
+    ``#id`` from ``track_ids`` (M,), where above 0), keypoints
     at or above ``kpt_conf`` with their pose lines, and each shoot's overall angle from
     ``angles`` (degrees, None for a shoot without one) written under its box (``+12 deg``: the
     tip leans right)."""
@@ -97,8 +103,9 @@ def draw_predictions(image_bgr: np.ndarray, detections: Detections, kpt_conf: fl
     keypoints[..., 2] = np.where(usable, schema.VISIBLE, schema.ABSENT)
     shoots = Shoots(classes=detections.classes, boxes=detections.boxes, keypoints=keypoints,
                     occlusion=np.full(len(detections), np.nan))
+    tags = None if track_ids is None else [f"#{int(i)}" if i > 0 else "" for i in track_ids]
     canvas = draw_shoots(image_bgr, shoots, scores=list(detections.scores),
-                         line_width=line_width)
+                         line_width=line_width, tags=tags)
     thickness = line_width or default_line_width(canvas)
     for class_id, box, angle in zip(detections.classes, detections.boxes,
                                     angles or [None] * len(detections)):

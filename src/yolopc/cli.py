@@ -22,6 +22,7 @@ from yolopc.cli_deploy import (
     whole,
 )
 from yolopc.cli_report import add_report
+from yolopc.cli_synth import add_synth
 from yolopc.cli_track import add_track
 from yolopc.demo_options import DemoOptions
 
@@ -33,32 +34,6 @@ def _sigmas(text: str) -> tuple[float, ...]:
     if len(values) != schema.NUM_KEYPOINTS:
         raise argparse.ArgumentTypeError("give one sigma or six, comma-separated")
     return values
-
-
-# --- synth -------------------------------------------------------------------------
-
-
-def add_synth(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("synth", help="generate synthetic labelled tea scenes (Labelme format)")
-    p.add_argument("out", type=Path, help="output folder")
-    p.add_argument("--images", type=positive, default=16, help="number of images (default 16)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--size", type=frame_size, default=(640, 480), help="WxH (default 640x480)")
-    p.add_argument("--difficulty", choices=("easy", "normal", "hard"), default="normal")
-    p.add_argument("--embed-images", action="store_true",
-                   help="store the image in each JSON's imageData, as Labelme does by default")
-    p.add_argument("--broad", action="store_true", help="each image its own difficulty, camera "
-                   "distance, tilt, blur, noise and grade mix (for pretraining; docs/data.md)")
-    p.set_defaults(func=run_synth)
-
-
-def run_synth(args: argparse.Namespace) -> int:
-    from yolopc.data.synth import synthesize
-
-    summary = synthesize(args.out, args.images, args.seed, args.size, args.difficulty,
-                         args.embed_images, progress=True, broad=args.broad)
-    print(json.dumps(summary, indent=1, default=str))
-    return 0
 
 
 # --- convert -----------------------------------------------------------------------

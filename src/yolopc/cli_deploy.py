@@ -71,12 +71,7 @@ def add_predict(sub: argparse._SubParsersAction) -> None:
                               "be (each is named on stderr; the others are still predicted), "
                               "2 for bad arguments.")
     add_predict_arguments(p, conf=0.25, project="runs/predict")
-    p.add_argument("--track", action="store_true",
-                   help="follow shoots across video frames: `yolopc track` with these options")
-    from yolopc.cli_track import add_tracker_arguments
-
-    add_tracker_arguments(p)
-    p.set_defaults(func=run_predict)
+    p.set_defaults(func=run_predict)  # `yolopc track` adds --track and its options
 
 
 def add_predict_arguments(p: argparse.ArgumentParser, conf: float, project: str) -> None:
@@ -158,21 +153,19 @@ def run_predict(args: argparse.Namespace) -> int:
     from yolopc.inference.writer import PredictionWriter
     from yolopc.progress import progress_bar
 
-    if args.track:
-        from yolopc.cli_track import run_track
-
-        return run_track(args)
     if (args.depth is None) != (args.camera is None):
         raise ValueError("--depth and --camera go together")
     camera = read_camera(args.camera) if args.camera else None
-    predictor = predictor_from_args(args, keep_images=args.save_img or args.save_video)
+    save_video = getattr(args, "save_video", False)  # with `yolopc track`'s options
+    predictor = predictor_from_args(args, keep_images=args.save_img or save_video)
     items = expand_sources(args.sources)
-    saving = args.save_json or args.save_img or args.save_video
+    saving = args.save_json or args.save_img or save_video
     folder = numbered_folder(args.project, args.name) if saving else None
     failed: list[str] = []
     shoots = frames = 0
     with PredictionWriter(folder or Path(args.project), args.save_json, args.save_img,
-                          args.save_labelme, args.save_video, args.fps or 30.0) as writer:
+                          args.save_labelme, save_video, getattr(args, "fps", None) or 30.0
+                          ) as writer:
         bar = progress_bar(total=count_frames(items), enabled=not args.quiet,
                            desc="predicting", unit="img", dynamic_ncols=True)
         for result in predictor.stream(items, depth=args.depth, camera=camera,

@@ -16,10 +16,12 @@ import argparse
 import json
 import sys
 
-from yolopc.cli_deploy import add_predict_arguments, fraction, positive
+from yolopc.cli_deploy import add_predict_arguments, fraction, positive, run_predict
 
 
 def add_track(sub: argparse._SubParsersAction) -> None:
+    """``yolopc track``, and ``--track`` (with the tracker's options) on ``yolopc predict``,
+    which must be added first."""
     p = sub.add_parser("track", help="follow tea shoots across video frames: one pick per shoot",
                        epilog="Exit status: 0 when every frame was read, 1 when any could not be "
                               "(each is named on stderr and skipped; its tracks go on), 2 for "
@@ -27,6 +29,17 @@ def add_track(sub: argparse._SubParsersAction) -> None:
     add_predict_arguments(p, conf=0.1, project="runs/track")
     add_tracker_arguments(p)
     p.set_defaults(func=run_track, track=True)
+    predict = sub.choices["predict"]
+    predict.add_argument("--track", action="store_true",
+                         help="follow shoots across video frames: `yolopc track` with these "
+                              "options")
+    add_tracker_arguments(predict)
+    predict.set_defaults(func=predict_or_track)
+
+
+def predict_or_track(args: argparse.Namespace) -> int:
+    """``yolopc predict``, or with ``--track`` ``yolopc track``."""
+    return run_track(args) if args.track else run_predict(args)
 
 
 def add_tracker_arguments(p: argparse.ArgumentParser) -> None:

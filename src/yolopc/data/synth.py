@@ -172,14 +172,19 @@ def generate_scene(index: int, seed: int = 0, size: tuple[int, int] = (640, 480)
     _check_arguments(size, difficulty, seed)
     if not isinstance(index, (int, np.integer)) or index < 0:
         raise ValueError(f"index must be a non-negative integer, got {index!r}")
-    rng = np.random.default_rng([seed, index])
     variety = variety or Variety()
     settings = DIFFICULTIES[difficulty]
     settings = replace(settings, blur_sigma=settings.blur_sigma * variety.blur,
                        noise_sigma=settings.noise_sigma * variety.noise)
-    width, height = size
-    fx = FOCAL_PER_WIDTH * width
+    return draw_scene(np.random.default_rng([seed, index]), size, FOCAL_PER_WIDTH * size[0],
+                      settings, variety, lighting_for(index, seed))
 
+
+def draw_scene(rng: np.random.Generator, size: tuple[int, int], fx: float,
+               settings: Difficulty, variety: Variety, lighting: str) -> Scene:
+    """A scene of ``size`` (width, height) px seen with focal length ``fx`` px, unchecked (no
+    ``MAX_ASPECT``: a row panorama is wide); ``generate_scene`` checks and seeds it."""
+    width, height = size
     bush_depth = np.mean(CANOPY_BOTTOM_MM) * variety.distance * (1 + variety.tilt)  # middle row
     old_leaf_px = tuple(fx * mm / bush_depth for mm in OLD_LEAF_LENGTH_MM)
     bush, leaf_heights = paint_background(rng, size, old_leaf_px, settings.background_cover)
@@ -203,7 +208,6 @@ def generate_scene(index: int, seed: int = 0, size: tuple[int, int] = (640, 480)
             shoot_items.append(item)
             ids[item.mask] = len(shoot_items)
 
-    lighting = lighting_for(index, seed)
     photo = expose_photo(image, rng, settings.blur_sigma, settings.noise_sigma, lighting)
     return Scene(
         image=photo,

@@ -49,6 +49,7 @@ from yolopc.track.tracker import NO_TRACK, TRACKERS, ShootTracker, TrackerOption
 
 MATCH_IOU = 0.5
 REPORT_CONF = 0.25  # the no-tracker baseline reports what `yolopc predict` reports
+SMOOTHING = (0.7, 0.5, 0.3)  # keypoint smoothing weights tried beside the default
 
 
 def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -187,6 +188,8 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=90, help="frames per video at 30 fps")
     parser.add_argument("--seed", type=int, default=500, help="first video's seed")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                        help="TrackerOptions fields other than the defaults, e.g. high_conf=0.5")
     parser.add_argument("--work", type=Path, default=WORK / "tracking")
     parser.add_argument("--out", type=Path, default=RESULTS / "tracking.json")
     args = parser.parse_args()
@@ -195,7 +198,9 @@ def main() -> None:
     weights = detector(args)
     backend = load_backend(weights)
     predictor = Predictor(backend, conf=0.1, keep_images=False)
-    defaults = TrackerOptions()
+    changes = {k: type(getattr(TrackerOptions(), k))(v) if getattr(TrackerOptions(), k)
+               is not None else float(v) for k, v in (item.split("=", 1) for item in args.set)}
+    defaults = replace(TrackerOptions(), **changes)
     videos, detections, network_ms = [], [], []
     for v in range(args.videos):
         folder = args.work / f"row{v}"
@@ -209,7 +214,7 @@ def main() -> None:
         network_ms.append(ms)
 
     runs = [(method, defaults) for method in ("none", *TRACKERS)]
-    runs.append(("bytetrack", replace(defaults, smooth=1.0)))
+    runs += [("bytetrack", replace(defaults, smooth=weight)) for weight in SMOOTHING]
     rows = []
     for fps, step in ((30, 1), (15, 2)):
         for method, options in runs:
@@ -219,8 +224,8 @@ def main() -> None:
                 tracked, summary, cost = replay(results, method, options, step)
                 scored.append(score_video(truth, tracked, summary, step))
                 ms.append(cost)
-            label = method if method == "none" else (
-                f"{method}" + (" (no smoothing)" if options.smooth >= 1 else ""))
+            label = method if method == "none" or options.smooth == defaults.smooth else (
+                f"{method}, smooth {options.smooth:g}")
             rows.append({"fps": fps, "method": label, **aggregate(scored),
                          "track_ms": float(np.mean(ms))})
     result = {"cpu": cpu_name(), "threads": args.threads, "weights": str(weights),

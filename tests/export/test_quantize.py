@@ -64,6 +64,8 @@ def test_decoding_head_outputs_and_snake_sampling_stay_float(exported):
     assert not any(names[n] == "Gather" and n in chosen for n in snake)  # its sampling
     assert not any(n.startswith("/model/head/det.") and n in chosen for n in names)
     assert not any(n.startswith("/model/head/") for n in chosen)  # the head stays float
+    assert any(n.startswith("/model/detail/") for n in names)  # the nano's keypoint detail...
+    assert not any(n.startswith("/model/detail/") for n in chosen)  # ...stays float with it
     assert any(n.startswith("/model/neck/") and names[n] == "Conv" for n in chosen)
     # in the int8 graph, every dequantised tensor is read inside the network: the decoding
     # (and the head's output convolutions) read floats computed in float
@@ -71,7 +73,9 @@ def test_decoding_head_outputs_and_snake_sampling_stay_float(exported):
     dequantized = {out for node in quantized.node if node.op_type == "DequantizeLinear"
                    for out in node.output}
     readers = [node for node in quantized.node if dequantized & set(node.input)]
-    assert readers and all(node.name.startswith("/model/") for node in readers)
+    # (the detail's ReOrg, which the optimiser fuses into one SpaceToDepth, loses its scope)
+    assert readers and all(node.name.startswith("/model/") or node.op_type == "SpaceToDepth"
+                           for node in readers)
     float_weights = {init.name for init in quantized.initializer if init.data_type == 1}
     output_convs = [node for node in quantized.node
                     if node.op_type == "Conv" and node.name.startswith("/model/head/det.")]

@@ -206,7 +206,7 @@ def test_dense_keypoint_tower_is_full_convs_and_old_configs_keep_the_depthwise_o
     from yolopc.models.common import Conv
     from yolopc.models.yolo_pose import ModelConfig
 
-    base = preset("yolo-pc-n")
+    base = replace(preset("yolo-pc-n"), kpt_detail=0)  # the level's own channels alone
     dense_config = replace(base, kpt_tower="dense")
     dense, depthwise = YOLOPose(dense_config).eval(), YOLOPose(base)
     outputs = 3 * (3 * 6)  # anchors x (x, y, conf) x keypoints
@@ -229,17 +229,18 @@ def test_dense_keypoint_tower_is_full_convs_and_old_configs_keep_the_depthwise_o
 
 
 def test_keypoint_detail_feeds_only_the_finest_keypoint_tower_and_old_configs_keep_none():
-    """``kpt_detail=C``: the stride-4 stage, folded to stride 8, reaches the stride-8 keypoint
-    outputs (and only keypoint outputs: the boxes and the coarser levels do not move when it
-    changes); a config without the key (an older checkpoint) has no detail branch; the model
-    fuses and exports its numbers unchanged."""
+    """``kpt_detail=C`` (the nano's default, 32): the stride-4 stage, folded to stride 8,
+    reaches the stride-8 keypoint outputs (and only keypoint outputs: the boxes and the coarser
+    levels do not move when it changes); a config without the key (a checkpoint older than the
+    option) has no detail branch; the model fuses and exports its numbers unchanged."""
     from dataclasses import replace
 
     from yolopc.models.yolo_pose import ModelConfig
 
     torch.manual_seed(0)
-    base = preset("yolo-pc-n")
-    config = replace(base, kpt_detail=32)
+    config = preset("yolo-pc-n")
+    assert config.kpt_detail == 32 and preset("yolo-pc-s").kpt_detail == 0
+    base = replace(config, kpt_detail=0)
     model = YOLOPose(config).eval()
     assert model.head.kpt[0][0].conv.in_channels == 80 + 32  # depthwise over both
     assert [t[0].conv.in_channels for t in model.head.kpt[1:]] == [160, 240]

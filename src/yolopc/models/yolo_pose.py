@@ -31,11 +31,13 @@ size and ``-m``, ``-s``, ``-n``. The full, ``-m`` and ``-s`` sizes keep the pape
 The nano is ours to design (``NANO_TOPOLOGY``): three levels (strides 8 to 32: at 320-640 px a
 tea shoot never reaches the stride-64 level), keypoint towers of four depthwise convs instead
 of six, one DSConv (the first conv of the stride-16 chain), a stem of one strided 3x3 conv
-instead of ReOrg + conv (``stem="conv"``) and 3 x 3 cheap kernels in its GhostConvs instead of
-5 x 5 (``ghost_kernel``). It keeps every module of the paper: GhostConv, DSConv, ELA-SPPCSPC
-and, for ``yolo-pc-n``, EIoU. ``stem_channels`` narrows the stem and the stride-4 stage and
-``backbone_chain_depths`` sets the ELAN chain of each backbone stage (neither is used by a
-preset). How each choice was measured: docs/learning.md.
+instead of ReOrg + conv (``stem="conv"``), 3 x 3 cheap kernels in its GhostConvs instead of
+5 x 5 (``ghost_kernel``), and the stride-4 stage, folded to stride 8, read by the finest
+level's keypoint towers beside that level's features (``kpt_detail=32``: keypoints from finer
+detail than the stride-8 boxes need; docs/keypoints.md, R34). It keeps every module of the
+paper: GhostConv, DSConv, ELA-SPPCSPC and, for ``yolo-pc-n``, EIoU. ``stem_channels``
+narrows the stem and the stride-4 stage and ``backbone_chain_depths`` sets the ELAN chain of
+each backbone stage (neither is used by a preset). How each choice was measured: docs/learning.md.
 """
 
 from __future__ import annotations
@@ -158,7 +160,7 @@ _PAPER_PRESETS: dict[str, ModelConfig] = {
 }
 
 NANO_TOPOLOGY: dict[str, Any] = {"num_levels": 3, "tower_depth": 4, "dsconv_chain": ((2, 2),),
-                                 "stem": "conv", "ghost_kernel": 3}
+                                 "stem": "conv", "ghost_kernel": 3, "kpt_detail": 32}
 """What the nano scale changes besides width and depth (see the module docstring)."""
 
 SCALES: dict[str, dict[str, Any]] = {

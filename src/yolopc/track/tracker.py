@@ -52,7 +52,7 @@ class TrackerOptions:
     match_iou: float = 0.2
     high_conf: float = 0.5
     new_track_conf: float = 0.5
-    smooth: float = 0.5
+    smooth: float = 1.0
     kpt_conf: float = 0.5
 
     def __post_init__(self) -> None:

@@ -50,8 +50,8 @@ class TrackerOptions:
     lost_frames: int = 30
     min_frames: int = 2
     match_iou: float = 0.2
-    high_conf: float = 0.5
-    new_track_conf: float = 0.5
+    high_conf: float = 0.4
+    new_track_conf: float = 0.4
     smooth: float = 1.0
     kpt_conf: float = 0.5
 

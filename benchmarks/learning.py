@@ -56,14 +56,13 @@ import shutil
 import subprocess
 import sys
 import time
-from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from helpers import RESULTS, WORK
+from helpers import RESULTS, WORK, package_version
 from helpers.peers import is_peer, offline_ultralytics, ultralytics_predictions
 from yolopc.config import TrainConfig, parse_overrides
 from yolopc.data.augment import augment_dataset, format_augment_report
@@ -574,7 +573,7 @@ def main() -> None:
         args.out.write_text(json.dumps({
             "settings": settings, "split": "test", "conf": CONF, "iou": IOU,
             "max_det": MAX_DET, "torch": torch.__version__,
-            "ultralytics": _version("ultralytics"),
+            "ultralytics": package_version("ultralytics"),
             "machine": platform.processor() or platform.machine(), "rows": rows}, indent=1))
 
     test = rows[0]["test"] if rows else {}
@@ -587,13 +586,6 @@ def main() -> None:
     curves = args.out.with_name(f"{args.out.stem}_curves.png")
     plot_curves(rows, curves)
     print(f"wrote {args.out} and {curves}")
-
-
-def _version(package: str) -> str | None:
-    try:
-        return version(package)
-    except Exception:  # the peers extra is optional
-        return None
 
 
 if __name__ == "__main__":

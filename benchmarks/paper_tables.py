@@ -42,7 +42,6 @@ import argparse
 import json
 import subprocess
 import sys
-from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
@@ -50,7 +49,7 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from helpers import RESULTS, WORK, cpu_name
+from helpers import RESULTS, WORK, cpu_name, package_version
 from helpers.keypointrcnn import build_keypointrcnn, predict_keypointrcnn, train_keypointrcnn
 from helpers.peers import is_peer, offline_ultralytics, peer_model
 from learning import code_version, run_ours, run_peer, synthetic_dataset, yolopc_val
@@ -430,8 +429,8 @@ def main() -> None:
         document.update({k: earlier[k] for k in ("rows", "models", "not_run")})
     document.update({
         "settings": settings, "seeds": args.seeds, "split": "test", "cpu": cpu_name(),
-        "torch": torch.__version__, "torchvision": _version("torchvision"),
-        "ultralytics": _version("ultralytics"),
+        "torch": torch.__version__, "torchvision": package_version("torchvision"),
+        "ultralytics": package_version("ultralytics"),
         "paper": {"table_3": PAPER_TABLE_3, "table_4": PAPER_TABLE_4, "epochs": PAPER_EPOCHS}})
 
     for name in models:
@@ -472,13 +471,6 @@ def main() -> None:
     if args.report:
         document["report"] = write_report(document, data, args.work / "report", args.threads)
         save()
-
-
-def _version(package: str) -> str | None:
-    try:
-        return version(package)
-    except Exception:  # the peers extra is optional
-        return None
 
 
 if __name__ == "__main__":

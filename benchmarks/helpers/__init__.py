@@ -19,3 +19,13 @@ def cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def package_version(package: str) -> str | None:
+    """The installed version of ``package``, or None (the peers extra is optional)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(package)
+    except PackageNotFoundError:
+        return None

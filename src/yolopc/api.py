@@ -179,6 +179,7 @@ class YOLOPC:
         ``tracker_options``: :class:`~yolopc.track.tracker.TrackerOptions` fields (``smooth``,
         ``lost_frames``...); min_frames: frames a track needs to be counted (default
         :data:`~yolopc.track.summary.MIN_TRACK_FRAMES`); depth, camera: as :meth:`predict`.
+        A frame that cannot be read is skipped (its tracks go on) and named in ``errors``.
         """
         from yolopc.track.run import TrackRun
         from yolopc.track.summary import MIN_TRACK_FRAMES

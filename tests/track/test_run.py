@@ -133,3 +133,15 @@ def test_predict_track_is_an_alias(row, tmp_path, capsys):
                  "--project", str(tmp_path / "runs"), "--name", "p", "--quiet"])
     capsys.readouterr()
     assert code == 1 and (tmp_path / "runs" / "p" / "tracks.json").is_file()
+
+
+def test_the_python_api_tracks_a_folder_of_frames(row):
+    model = YOLOPC.from_preset("yolo-pc-n")
+    model.imgsz = 128
+    run = model.track(row / "frames", min_frames=2, smooth=0.5)
+    assert [r.frame for r in run.results] == [i for i in range(14) if i != BROKEN]
+    assert len(run.errors) == 1 and f"{BROKEN:06d}.jpg" in run.errors[0]
+    assert run.options.smooth == 0.5 and run.min_frames == 2
+    document = run.document()
+    assert document["tracker"]["tracker"] == "bytetrack" and len(document["sequences"]) == 1
+    assert all(r.track_ids is not None and len(r.track_ids) == len(r) for r in run.results)

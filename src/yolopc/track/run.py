@@ -51,6 +51,7 @@ class TrackRun:
         self.min_frames = min_frames
         self.books: list[TrackBook] = []
         self.results: list[Results] = []
+        self.errors: list[str] = []
         self.track_seconds = 0.0
         self._key: str | None = None
         self._tracker: ShootTracker | None = None
@@ -108,8 +109,13 @@ class TrackRun:
             camera: Mapping[str, float] | None = None,
             on_error: Callable[[Frame], Any] | None = None) -> TrackRun:
         """Consume :meth:`stream`, keeping every frame's results in ``results``; returns self.
-        (Long videos: iterate :meth:`stream` instead, which keeps nothing but the summary.)"""
-        self.results.extend(self.stream(sources, depth, camera, on_error))
+        A frame that cannot be read is skipped and its message kept in ``errors`` (unless
+        ``on_error`` is given). (Long videos: iterate :meth:`stream` instead, which keeps
+        nothing but the summary.)"""
+        def keep(frame: Frame) -> None:
+            self.errors.append(frame.error)
+
+        self.results.extend(self.stream(sources, depth, camera, on_error or keep))
         return self
 
     @property

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -66,3 +67,30 @@ def test_weights_none_trains_from_scratch_and_a_name_starts_from_the_shipped_fil
     built = build_model(TrainConfig(weights="yolo-pc-n-synth"))
     assert all(torch.equal(a, b) for a, b in zip(start.state_dict().values(),
                                                  built.state_dict().values()))
+
+
+def test_the_shipped_weights_load_offline_match_their_hash_and_find_shoots() -> None:
+    """The file inside the package: a safe torch.load, a few MB, its weights the ones its
+    metadata hashes, the nano's own network, and it finds the shoots of a synthetic scene."""
+    from yolopc.data.synth import generate_scene
+
+    path = resolve_weights("yolo-pc-n-synth")
+    assert path.parent == weights.FOLDER and path.stat().st_size < 20 * 2**20
+    checkpoint = torch.load(path, weights_only=True, map_location="cpu")
+    info = checkpoint["pretrained"]
+    assert info["name"] == "yolo-pc-n-synth" and info["corpus"]["generator"].endswith("--broad")
+    assert state_sha256(checkpoint["model_state"]) == info["weights_sha256"]
+    model = YOLOPC.load("yolo-pc-n-synth")
+    assert model.model.config.kpt_detail == preset("yolo-pc-n").kpt_detail  # today's nano
+    scene = generate_scene(3, seed=5)  # a seed the corpus (1000) never drew
+    (result,) = model.predict(scene.image, imgsz=320)
+    boxes = np.array([s.box for s in scene.shoots])
+    found = sum(float(np.max(_iou(box, boxes))) >= 0.5 for box in result.boxes)
+    assert found >= len(scene.shoots) // 2, (found, len(scene.shoots))
+
+
+def _iou(box: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    lt, rb = np.maximum(box[:2], boxes[:, :2]), np.minimum(box[2:], boxes[:, 2:])
+    inter = np.prod(np.clip(rb - lt, 0, None), axis=1)
+    areas = np.prod(boxes[:, 2:] - boxes[:, :2], axis=1)
+    return inter / (np.prod(box[2:] - box[:2]) + areas - inter)

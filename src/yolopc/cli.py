@@ -363,6 +363,9 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=d.workers,
                    help="loader processes (default -1: none on 2 or fewer cores, else half)")
     p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--weights", default=d.weights,
+                   help="start from these weights, e.g. yolo-pc-n-synth (shipped; default: "
+                        "from scratch)")
     p.set_defaults(func=run_demo)
 
 
@@ -371,7 +374,7 @@ def run_demo(args: argparse.Namespace) -> int:
 
     demo(DemoOptions(out=args.out, minutes=args.minutes, images=args.images, size=args.size,
                      imgsz=args.imgsz, batch=args.batch, difficulty=args.difficulty,
-                     workers=args.workers, seed=args.seed))
+                     workers=args.workers, seed=args.seed, weights=args.weights))
     return 0
 
 

@@ -44,7 +44,8 @@ def train_config(options: DemoOptions, data: Path) -> TrainConfig:
     return TrainConfig(
         data=str(data), model="yolo-pc-n", epochs=300, imgsz=options.imgsz, batch=options.batch,
         nbs=options.batch, workers=options.workers, seed=options.seed, project=str(options.out),
-        name="train", exist_ok=True, patience=0, time_limit=options.minutes)
+        name="train", exist_ok=True, patience=0, time_limit=options.minutes,
+        **({"weights": options.weights} if options.weights else {}))
 
 
 def describe(result: Results) -> str:
@@ -79,7 +80,8 @@ def run_demo(options: DemoOptions) -> dict[str, Path]:
                                                 progress=options.progress)))
     print(format_summary(analyze_dataset(dataset_dir)))
 
-    print(f"[4/6] train: yolo-pc-n for about {options.minutes:g} minutes")
+    start = f", from {options.weights}" if options.weights else ", from scratch"
+    print(f"[4/6] train: yolo-pc-n for about {options.minutes:g} minutes{start}")
     run = fit(train_config(options, dataset_dir / "dataset.yaml"), progress=options.progress)
     best = run / "weights" / "best.pt"
     model = YOLOPC.load(best)

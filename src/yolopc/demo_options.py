@@ -10,7 +10,8 @@ from pathlib import Path
 class DemoOptions:
     """What the demo runs. minutes: training budget; images: synthetic photos for the dataset
     (12.5% of them, at least 30 with the default 240, are the test split); size: (width,
-    height) of each photo; imgsz: network input; holdout: unseen scenes to predict."""
+    height) of each photo; imgsz: network input; holdout: unseen scenes to predict; weights:
+    the checkpoint (or shipped name, ``yolo-pc-n-synth``) training starts from, None: scratch."""
 
     out: Path = Path("demo")
     minutes: float = 5.0
@@ -23,3 +24,4 @@ class DemoOptions:
     seed: int = 0
     workers: int = -1
     progress: bool = True
+    weights: str | None = None

@@ -131,6 +131,6 @@ class TrackRun:
         for summary in sequences:
             for grade, count in summary["counts"].items():
                 counts[grade] = counts.get(grade, 0) + count
-        return {"tracker": {k: v for k, v in self.options.to_dict().items()},
+        return {"tracker": self.options.to_dict(),
                 "min_frames": self.min_frames, "counts": counts,
                 "shoots": sum(counts.values()), "sequences": sequences}

@@ -21,6 +21,7 @@ def test_demo_trains_evaluates_and_predicts(tmp_path):
     for step in ("[1/6] synth", "[4/6] train", "[5/6] evaluate", "[6/6] predict"):
         assert step in result.stdout
     assert "pose_AP50" in result.stdout  # the metrics table was printed
+    assert "starting from the weights yolo-pc-n-synth" in result.stdout  # and it says so
     assert (out / "train/weights/best.pt").is_file()
     assert (out / "train/results.png").is_file()
     metrics = json.loads((out / "metrics.json").read_text())
@@ -38,3 +39,5 @@ def test_demo_steps_after_every_batch_of_8():
     config = train_config(DemoOptions(), Path("demo/dataset/dataset.yaml"))
     assert (config.batch, config.nbs, config.time_limit) == (8, 8, 5.0)
     assert train_config(DemoOptions(batch=4), Path("d.yaml")).nbs == 4  # never accumulated
+    assert config.weights == "yolo-pc-n-synth"  # the shipped weights: measured better
+    assert train_config(DemoOptions(weights="none"), Path("d.yaml")).weights == "none"

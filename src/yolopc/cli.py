@@ -364,8 +364,8 @@ def add_demo(sub: argparse._SubParsersAction) -> None:
                    help="loader processes (default -1: none on 2 or fewer cores, else half)")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--weights", default=d.weights,
-                   help="start from these weights, e.g. yolo-pc-n-synth (shipped; default: "
-                        "from scratch)")
+                   help=f"weights training starts from (default {d.weights}, shipped with "
+                        "yolopc; none: from scratch)")
     p.set_defaults(func=run_demo)
 
 

@@ -32,6 +32,7 @@ from yolopc.inference.predictor import Predictor, TorchBackend
 from yolopc.inference.results import Results
 from yolopc.inference.writer import PredictionWriter
 from yolopc.metrics.breakdown import format_metrics, metrics_for_json
+from yolopc.weights import SCRATCH
 
 HOLDOUT_SEED_OFFSET = 10_000
 """Held-out scenes use seeds far from the training scenes'."""
@@ -45,7 +46,7 @@ def train_config(options: DemoOptions, data: Path) -> TrainConfig:
         data=str(data), model="yolo-pc-n", epochs=300, imgsz=options.imgsz, batch=options.batch,
         nbs=options.batch, workers=options.workers, seed=options.seed, project=str(options.out),
         name="train", exist_ok=True, patience=0, time_limit=options.minutes,
-        **({"weights": options.weights} if options.weights else {}))
+        weights=options.weights)
 
 
 def describe(result: Results) -> str:
@@ -80,7 +81,8 @@ def run_demo(options: DemoOptions) -> dict[str, Path]:
                                                 progress=options.progress)))
     print(format_summary(analyze_dataset(dataset_dir)))
 
-    start = f", from {options.weights}" if options.weights else ", from scratch"
+    scratch = not options.weights or options.weights.lower() in SCRATCH
+    start = ", from scratch" if scratch else f", starting from the weights {options.weights}"
     print(f"[4/6] train: yolo-pc-n for about {options.minutes:g} minutes{start}")
     run = fit(train_config(options, dataset_dir / "dataset.yaml"), progress=options.progress)
     best = run / "weights" / "best.pt"

@@ -11,7 +11,8 @@ class DemoOptions:
     """What the demo runs. minutes: training budget; images: synthetic photos for the dataset
     (12.5% of them, at least 30 with the default 240, are the test split); size: (width,
     height) of each photo; imgsz: network input; holdout: unseen scenes to predict; weights:
-    the checkpoint (or shipped name, ``yolo-pc-n-synth``) training starts from, None: scratch."""
+    the checkpoint training starts from: the shipped ``yolo-pc-n-synth`` (measured better than
+    scratch in the demo's 5 minutes: docs/models.md), a path, or None / ``none``: scratch."""
 
     out: Path = Path("demo")
     minutes: float = 5.0
@@ -24,4 +25,4 @@ class DemoOptions:
     seed: int = 0
     workers: int = -1
     progress: bool = True
-    weights: str | None = None
+    weights: str | None = "yolo-pc-n-synth"

@@ -17,7 +17,7 @@ into the ``tracks.json`` record of a sequence:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -39,12 +39,24 @@ BEST_VIEW_RULE = ("the voted grade first; then a box not touching the image bord
 
 @dataclass
 class _View:
+    """A track's best view of one grade so far: its rank, frame and shoot record."""
+
+    rank: tuple[bool, int, float]  # (not truncated, visible keypoints, confidence)
     frame: int
-    class_id: int
-    confidence: float
     truncated: bool
-    visible_keypoints: int
     record: dict[str, Any]
+
+
+@dataclass
+class _Track:
+    """What a track keeps: its frames, one vote per frame, and its best view of each grade
+    (the shoot record, with its pose and 3D, is made only for a view that ranks higher)."""
+
+    first_frame: int
+    last_frame: int
+    frames_seen: int
+    votes: np.ndarray  # (NUM_CLASSES,) frames per grade
+    best: dict[int, _View]
 
 
 def is_truncated(box: np.ndarray, width: int, height: int,
@@ -62,22 +74,28 @@ class TrackBook:
         self.kpt_conf = kpt_conf
         self.frames = 0
         self.skipped: list[int] = []
-        self._views: dict[int, list[_View]] = {}
+        self._tracks: dict[int, _Track] = {}
 
     def add(self, frame: int, result: Results, track_ids: np.ndarray) -> None:
         """The shoots of one frame (``result``, original pixels) with their (M,) track ids."""
         self.frames = max(self.frames, frame + 1)
-        records = result.shoot_records()
         for row, track_id in enumerate(track_ids):
             if track_id == NO_TRACK:
                 continue
             class_id = int(result.classes[row])
             owned = np.asarray(schema.CLASS_KEYPOINT_MASK[class_id], bool)
             visible = int((result.keypoints[row, owned, 2] >= self.kpt_conf).sum())
-            self._views.setdefault(int(track_id), []).append(_View(
-                frame, class_id, float(result.scores[row]),
-                is_truncated(result.boxes[row], result.width, result.height), visible,
-                records[row]))
+            truncated = is_truncated(result.boxes[row], result.width, result.height)
+            track = self._tracks.get(int(track_id))
+            if track is None:
+                track = self._tracks[int(track_id)] = _Track(
+                    frame, frame, 0, np.zeros(schema.NUM_CLASSES, np.int64), {})
+            track.last_frame, track.frames_seen = frame, track.frames_seen + 1
+            track.votes[class_id] += 1
+            rank = (not truncated, visible, float(result.scores[row]))
+            if class_id not in track.best or rank > track.best[class_id].rank:
+                one = replace(result, shoots=result.shoots.select([row]), track_ids=None)
+                track.best[class_id] = _View(rank, frame, truncated, one.shoot_records()[0])
 
     def skip(self, frame: int) -> None:
         """A frame that could not be read."""
@@ -86,24 +104,23 @@ class TrackBook:
 
     def summary(self, min_frames: int = MIN_TRACK_FRAMES) -> dict[str, Any]:
         """The ``tracks.json`` record of this sequence (see the module docstring)."""
-        tracks = [self._track(track_id, views, min_frames)
-                  for track_id, views in sorted(self._views.items())]
+        tracks = [self._summary(track_id, track, min_frames)
+                  for track_id, track in sorted(self._tracks.items())]
         counts = {name: sum(1 for t in tracks if t["counted"] and t["grade"] == name)
                   for name in schema.CLASS_NAMES}
         return {"source": self.source, "frames": self.frames, "skipped_frames": self.skipped,
                 "min_frames": min_frames, "best_view_rule": BEST_VIEW_RULE,
                 "counts": counts, "shoots": sum(counts.values()), "tracks": tracks}
 
-    def _track(self, track_id: int, views: list[_View], min_frames: int) -> dict[str, Any]:
-        votes = np.bincount([v.class_id for v in views], minlength=schema.NUM_CLASSES)
-        class_id = int(np.argmax(votes))  # a tie goes to Bud1, the grade of fewer keypoints
-        best = max(views, key=lambda v: (v.class_id == class_id, not v.truncated,
-                                         v.visible_keypoints, v.confidence))
+    def _summary(self, track_id: int, track: _Track, min_frames: int) -> dict[str, Any]:
+        class_id = int(np.argmax(track.votes))  # a tie goes to Bud1, the grade of fewer keypoints
+        best = track.best[class_id]  # the voted grade's best view (BEST_VIEW_RULE)
         record = best.record
         return {"track_id": track_id, "grade": schema.CLASS_NAMES[class_id],
-                "class_id": class_id, "vote_share": round(float(votes[class_id] / len(views)), 4),
-                "frames_seen": len(views), "first_frame": views[0].frame,
-                "last_frame": views[-1].frame, "counted": len(views) >= min_frames,
+                "class_id": class_id,
+                "vote_share": round(float(track.votes[class_id] / track.frames_seen), 4),
+                "frames_seen": track.frames_seen, "first_frame": track.first_frame,
+                "last_frame": track.last_frame, "counted": track.frames_seen >= min_frames,
                 "best_frame": best.frame, "best_view": {
                     "grade": record["grade"], "confidence": record["confidence"],
                     "truncated": best.truncated, "box": record["box"],

@@ -21,12 +21,11 @@ of one 640 x 640 image; under it, the paper's own row. The paper's speed column 
 RTX 4060) is kept in the JSON, not measured here (``gpu_throughput.py`` does that).
 
 Budgets: designed for 30 epochs at 320 px on the synthetic set of ``--synth 240``, enough to
-run the machinery (about 13 minutes a nano run on a 2-core CPU: some 5 hours for the YOLO rows
-with three seeds), not to reach the paper's numbers (300 epochs of 1600 photos at batch 16 on
-a GPU). ``--minutes M`` trains every model for about M minutes instead. Keypoint R-CNN stops
-at ``--epochs`` or after ``--rcnn-minutes``, whichever comes first: a training step costs it
-about 6 s an image at 320 px and 2 s at 64 px (2 cores shared with another training job), some
-18 minutes an epoch of that set.
+run the machinery (4-11 minutes a nano run on a 2-core AMD EPYC: docs/paper_tables.md took
+about 2.5 hours), not to reach the paper's numbers (300 epochs of 1600 photos at batch 16 on a
+GPU). ``--minutes M`` trains every model for about M minutes instead. Keypoint R-CNN stops at
+``--epochs`` or after ``--rcnn-minutes``, whichever comes first: a training step costs it about
+2 s an image at 320 px there (4-6 minutes an epoch of that set).
 
 Writes ``--out`` (default ``docs/results/paper_tables.json``: the settings, the CPU, the budget
 and test metrics of every (model, seed) run, the summaries, the paper's values) and the two

@@ -25,7 +25,7 @@ run the machinery (4-11 minutes a nano run on a 2-core AMD EPYC: docs/paper_tabl
 about 2.5 hours), not to reach the paper's numbers (300 epochs of 1600 photos at batch 16 on a
 GPU). ``--minutes M`` trains every model for about M minutes instead. Keypoint R-CNN stops at
 ``--epochs`` or after ``--rcnn-minutes``, whichever comes first: a training step costs it about
-2 s an image at 320 px there (4-6 minutes an epoch of that set).
+2 s an image at 320 px there (3-7 minutes an epoch of that set).
 
 Writes ``--out`` (default ``docs/results/paper_tables.json``: the settings, the CPU, the budget
 and test metrics of every (model, seed) run, the summaries, the paper's values) and the two

@@ -221,3 +221,24 @@ def test_runtime_imports_no_torch(static_path: Path) -> None:
                           env=env, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == f"(2, {n_predictions(IMGSZ, IMGSZ)}, {NO}) ['Bud1', 'Bud2']"
+
+
+def test_keypoint_refiner_exports_with_parity(tmp_path: Path) -> None:
+    """A network with the keypoint refiner (``kpt_refine``) exports with GridSample and agrees
+    with torch, at the trace size and another; opsets without GridSample are refused."""
+    from dataclasses import replace
+
+    torch.manual_seed(0)
+    net = YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=8)).eval()
+    with torch.no_grad():  # a refiner that shifts: its last layer is zero when new
+        net.refiner.mlp.weight2.normal_(0.0, 0.5)
+        net.refiner.mlp.bias2.normal_(0.0, 0.5)
+    path = export_onnx(net, tmp_path / "refine.onnx", imgsz=IMGSZ, dynamic=True)
+    assert "GridSample" in {node.op_type for node in onnx.load(str(path)).graph.node}
+    reference = DecodedOutput(copy.deepcopy(net).fuse()).eval()
+    runner = OnnxPoseModel(path, threads=1)
+    for shape in ((1, 3, IMGSZ, IMGSZ), (2, 3, 192, 128)):
+        x = images(shape, seed=3)
+        assert_parity(runner(x), torch_predictions(reference, x), max(shape[2:]))
+    with pytest.raises(ValueError, match="GridSample"):
+        export_onnx(net, tmp_path / "old.onnx", imgsz=IMGSZ, opset=15)

@@ -88,6 +88,8 @@ def onnx_metadata(model: YOLOPose, imgsz: int, dynamic: bool, batch: int = 1) ->
 OPSETS = (11, 20)
 """The ONNX opsets the export supports: the model's ops need 11; 20 is the newest the
 TorchScript-based exporter writes."""
+REFINER_OPSET = 16
+"""The oldest opset with GridSample, which the keypoint refiner (``kpt_refine``) needs."""
 
 
 def export_onnx(
@@ -121,6 +123,9 @@ def export_onnx(
     if not OPSETS[0] <= opset <= OPSETS[1]:
         raise ValueError(f"opset {opset}: the export needs an ONNX opset from {OPSETS[0]} "
                          f"(cumsum) to {OPSETS[1]} (the TorchScript exporter's newest)")
+    if model.config.kpt_refine and opset < REFINER_OPSET:
+        raise ValueError(f"opset {opset}: the keypoint refiner (kpt_refine) samples with "
+                         f"GridSample, which needs opset {REFINER_OPSET} or newer")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     wrapper = DecodedOutput(copy.deepcopy(model).cpu().float().eval().fuse()).eval()

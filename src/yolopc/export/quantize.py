@@ -20,7 +20,8 @@ These parts stay float32, where 8 bits of one range per tensor cannot hold what 
   pixel precision;
 - the head (its keypoint towers and output convolutions, whose one output mixes box,
   objectness, class and keypoint logits of very different ranges), and the stride-4 detail
-  its finest keypoint towers read when the network has one (``kpt_detail``);
+  its finest keypoint towers read when the network has one (``kpt_detail``), and the
+  keypoint refiner (``kpt_refine``), whose shifts are fractions of a pixel;
 - the DSConv sampling arithmetic (snake coordinates, gathers and interpolation): only the
   snake's convolutions are quantised;
 - by default the neck (``float_modules``; ``()`` quantises it too): its activations have the
@@ -109,8 +110,9 @@ def quantized_nodes(nodes: list[Any], float_modules: tuple[str, ...] = ()) -> li
             inside = name.split("/snake_", 1)[1].split("/", 1)[-1]  # path below snake_x/
             if node.op_type != "Conv" and "/" not in inside:
                 continue  # the snake's own sampling arithmetic
-        if name.startswith((NETWORK_PREFIX + "head/", NETWORK_PREFIX + "detail/")):
-            continue  # the head, and the detail its keypoint towers read (kpt_detail)
+        if name.startswith(tuple(NETWORK_PREFIX + f"{m}/" for m in ("head", "detail",
+                                                                      "refiner"))):
+            continue  # the head, the detail its towers read and the keypoint refiner
         if any(name.startswith(prefix) for prefix in skipped.values()):
             continue  # asked for
         chosen.append(name)

@@ -29,6 +29,8 @@ def layer_groups(model: YOLOPose) -> list[tuple[str, str]]:
     if model.detail is not None:
         groups.append(("keypoint detail", "detail"))
     groups.append(("head", "head"))
+    if model.refiner is not None:
+        groups.append(("keypoint refiner", "refiner"))
     return groups
 
 

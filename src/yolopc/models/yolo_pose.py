@@ -56,6 +56,7 @@ from yolopc.models.ela import ELA
 from yolopc.models.elan import ELAN, ConvFactory
 from yolopc.models.ghost import conv_factory
 from yolopc.models.head import KeypointHead
+from yolopc.models.refine import KeypointRefiner
 from yolopc.models.sppcspc import SPPCSPC
 
 STRIDES: tuple[int, ...] = (8, 16, 32, 64)
@@ -104,6 +105,10 @@ class ModelConfig:
     kpt_detail_detach: bool = False
     """The detail reads the stride-4 stage without passing its gradient back: the keypoint
     loss then trains the detail's conv but not the backbone through it."""
+    kpt_refine: int = 0
+    """Channels of the keypoint refiner (:class:`~yolopc.models.refine.KeypointRefiner`):
+    every candidate's keypoints shifted by an MLP from stride-4 features sampled where the
+    head put them, at every level; 0: none, as the paper."""
     num_levels: int = 4
     stem: str = "reorg"
     channel_multiple: int = 8
@@ -322,6 +327,12 @@ class YOLOPose(nn.Module):
         self.head = KeypointHead(tuple(2 * c for c in neck_widths), 3, config.num_classes,
                                  config.num_keypoints, strides, config.tower_depth,
                                  config.kpt_tower, config.kpt_detail)
+        if config.kpt_refine < 0:
+            raise ValueError(f"kpt_refine {config.kpt_refine}: give 0 or more channels")
+        self.refiner = None
+        if config.kpt_refine:
+            self.refiner = KeypointRefiner(backbone_widths[1], config.kpt_refine,
+                                           config.num_classes, config.num_keypoints, strides)
         self.register_buffer("strides", torch.tensor(strides, dtype=torch.float32))
         self.register_buffer("anchors", torch.tensor(config.anchors[:levels], dtype=torch.float32)
                              .view(levels, -1, 2))
@@ -334,7 +345,10 @@ class YOLOPose(nn.Module):
         if self.detail is not None:
             stride4 = features[0].detach() if self.config.kpt_detail_detach else features[0]
             detail = self.detail(stride4)
-        return self.head(self.neck(features[1:]), channels_first, detail)
+        outputs = self.head(self.neck(features[1:]), channels_first, detail)
+        if self.refiner is not None:
+            outputs = self.refiner(outputs, features[0], channels_first)
+        return outputs
 
     def set_anchors(self, anchors: torch.Tensor) -> None:
         """Replace the anchors ((L, 3, 2) pixels), e.g. after fitting them to a dataset."""

@@ -1,0 +1,98 @@
+"""A second look at each keypoint: stride-4 features read where the head put it.
+
+The head places a keypoint from the features of its box's cell (stride 8 or coarser), so a
+keypoint's last few pixels come from coarse features. :class:`KeypointRefiner` decodes every
+candidate's keypoints to pixels, samples a stride-4 feature map at each one (bilinear, with
+the position detached), and a small per-slot MLP predicts a shift in pixels that is folded
+back into the raw keypoint values. The raw output keeps its layout
+``(B, A, H, W, 5 + nc + 3K)``, so decoding, the loss and the export read it unchanged. The
+MLP's last layer starts at zero: a new refiner changes nothing until it has learnt.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from yolopc.models.codec import make_grid
+from yolopc.models.common import Conv
+
+FINE_STRIDE = 4
+"""Stride of the feature map the refiner samples (the backbone's first stage)."""
+
+
+class KeypointRefiner(nn.Module):
+    """Raw head outputs -> the same outputs with each keypoint's x, y shifted.
+
+    Args:
+        in_channels: channels of the stride-4 backbone stage.
+        channels: channels of the sampled map and of the MLP's hidden layer.
+        num_classes, num_keypoints: 2 and 6 for tea shoots.
+        strides: pixels per cell of each output level, e.g. ``(8, 16, 32)``.
+        reach: pixels of shift per unit of the MLP's output (the fine map's stride).
+    """
+
+    def __init__(self, in_channels: int, channels: int, num_classes: int, num_keypoints: int,
+                 strides: tuple[float, ...], reach: float = FINE_STRIDE) -> None:
+        super().__init__()
+        self.num_keypoints = num_keypoints
+        self.kpt_start = 5 + num_classes
+        self.strides = tuple(float(s) for s in strides)
+        self.reach = float(reach)
+        self.fine = nn.Sequential(Conv(in_channels, channels, 1), Conv(channels, channels, 3))
+        self.mlp = SlotMLP(num_keypoints, channels, channels, 2)
+
+    def forward(self, outputs: list[torch.Tensor], stride4: torch.Tensor,
+                channels_first: bool = False) -> list[torch.Tensor]:
+        """outputs: (B, A, H_l, W_l, NO) per level, or (B, A, NO, H_l, W_l) with
+        ``channels_first``; stride4: (B, in_channels, H / 4, W / 4) -> outputs alike."""
+        fine = self.fine(stride4)
+        refined = []
+        for x, stride in zip(outputs, self.strides):
+            last = x.permute(0, 1, 3, 4, 2) if channels_first else x
+            last = self._refine_level(last, fine, stride)
+            refined.append(last.permute(0, 1, 4, 2, 3) if channels_first else last)
+        return refined
+
+    def _refine_level(self, x: torch.Tensor, fine: torch.Tensor, stride: float) -> torch.Tensor:
+        """x: (B, A, H, W, NO) raw -> the same with the keypoints' raw x, y shifted."""
+        # explicit dimensions throughout, no ellipsis: the ONNX export keeps H and W dynamic
+        b, a, h, w, _ = x.shape
+        k, c = self.num_keypoints, fine.shape[1]
+        kpt = x[:, :, :, :, self.kpt_start:].reshape(b, a, h, w, k, 3)
+        kxy, conf = kpt[:, :, :, :, :, 0:2], kpt[:, :, :, :, :, 2:3]
+        grid = make_grid(h, w, x.device, x.dtype).view(1, 1, h, w, 1, 2)  # cells
+        pixels = (kxy.detach() * 2 - 0.5 + grid) * stride  # (B, A, H, W, K, 2)
+        # grid_sample's (-1, 1) spans the fine map's outer edges: the image's W x H pixels
+        width, height = fine.shape[3] * FINE_STRIDE, fine.shape[2] * FINE_STRIDE
+        where = torch.cat((pixels[:, :, :, :, :, 0:1] / width,
+                           pixels[:, :, :, :, :, 1:2] / height), dim=5) * 2 - 1
+        sampled = F.grid_sample(fine, where.reshape(b, a * h * w * k, 1, 2), mode="bilinear",
+                                padding_mode="border", align_corners=False)  # (B, C, AHWK, 1)
+        sampled = sampled.reshape(b, c, a * h * w, k).permute(0, 3, 2, 1)  # (B, K, A*H*W, C)
+        shift = self.mlp(sampled).reshape(b, k, a, h, w, 2).permute(0, 2, 3, 4, 1, 5)
+        kxy = kxy + shift * (self.reach / (2 * stride))  # raw units: 2 * stride pixels
+        kpt = torch.cat((kxy, conf), dim=5).reshape(b, a, h, w, 3 * k)
+        return torch.cat((x[:, :, :, :, :self.kpt_start], kpt), dim=4)
+
+class SlotMLP(nn.Module):
+    """One two-layer MLP per keypoint slot: ``(B, K, N, c_in) -> (B, K, N, c_out)``.
+
+    Batched matrix products rather than a grouped convolution (several times faster on a
+    CPU). The last layer starts at zero, so a new MLP outputs zeros.
+    """
+
+    def __init__(self, slots: int, in_channels: int, hidden: int, out_channels: int) -> None:
+        super().__init__()
+        bound = 1 / math.sqrt(in_channels)  # nn.Linear's initial range
+        self.weight1 = nn.Parameter(torch.empty(slots, in_channels, hidden).uniform_(-bound, bound))
+        self.bias1 = nn.Parameter(torch.empty(slots, 1, hidden).uniform_(-bound, bound))
+        self.weight2 = nn.Parameter(torch.zeros(slots, hidden, out_channels))
+        self.bias2 = nn.Parameter(torch.zeros(slots, 1, out_channels))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        hidden = F.silu(torch.matmul(x, self.weight1) + self.bias1)
+        return torch.matmul(hidden, self.weight2) + self.bias2

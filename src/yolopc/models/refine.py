@@ -17,7 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from yolopc.models.codec import make_grid
+from yolopc.models.codec import decode_keypoints, make_grid
 from yolopc.models.common import Conv
 
 FINE_STRIDE = 4
@@ -64,8 +64,8 @@ class KeypointRefiner(nn.Module):
         k, c = self.num_keypoints, fine.shape[1]
         kpt = x[:, :, :, :, self.kpt_start:].reshape(b, a, h, w, k, 3)
         kxy, conf = kpt[:, :, :, :, :, 0:2], kpt[:, :, :, :, :, 2:3]
-        grid = make_grid(h, w, x.device, x.dtype).view(1, 1, h, w, 1, 2)  # cells
-        pixels = (kxy.detach() * 2 - 0.5 + grid) * stride  # (B, A, H, W, K, 2)
+        grid = make_grid(h, w, x.device, x.dtype).view(1, 1, h, w, 2)  # cells
+        pixels = decode_keypoints(kxy.detach(), grid, stride)  # (B, A, H, W, K, 2)
         # grid_sample's (-1, 1) spans the fine map's outer edges: the image's W x H pixels
         width, height = fine.shape[3] * FINE_STRIDE, fine.shape[2] * FINE_STRIDE
         where = torch.cat((pixels[:, :, :, :, :, 0:1] / width,
@@ -77,6 +77,7 @@ class KeypointRefiner(nn.Module):
         kxy = kxy + shift * (self.reach / (2 * stride))  # raw units: 2 * stride pixels
         kpt = torch.cat((kxy, conf), dim=5).reshape(b, a, h, w, 3 * k)
         return torch.cat((x[:, :, :, :, :self.kpt_start], kpt), dim=4)
+
 
 class SlotMLP(nn.Module):
     """One two-layer MLP per keypoint slot: ``(B, K, N, c_in) -> (B, K, N, c_out)``.

@@ -7,7 +7,8 @@ broad corpus of ``benchmarks/pretrain.py``), for each budget of ``--minutes``:
 ``yolo-pc-n-synth``) and Ultralytics ``yolov8n-pose`` from scratch (no Ultralytics weights can
 be downloaded offline), each trained by ``benchmarks/learning.py`` for about that long and
 scored on the test split by ``yolopc val``. ``--epochs N`` adds a run of every model at equal
-epochs instead of equal minutes.
+epochs instead of equal minutes. The budgets are added to those already in ``--out`` for the
+same held-out set (``--fresh`` starts over), so they can be measured one session at a time.
 
     python benchmarks/finetune.py --minutes 5 15 30
     python benchmarks/finetune.py --minutes 5 --epochs 10 --synth 320 --size 800 600
@@ -74,12 +75,19 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--work", type=Path, default=WORK / "finetune")
     parser.add_argument("--out", type=Path, default=RESULTS / "finetune.json")
+    parser.add_argument("--fresh", action="store_true",
+                        help="drop the budgets already in --out instead of adding to them")
     args = parser.parse_args()
 
-    results: dict[str, Any] = {"held_out": {"scenes": args.synth, "size": list(args.size),
-                                            "difficulty": args.difficulty,
-                                            "test": args.test_count, "seed": args.seed},
-                               "imgsz": args.imgsz, "weights": args.weights, "budgets": {}}
+    setup = {"held_out": {"scenes": args.synth, "size": list(args.size),
+                          "difficulty": args.difficulty, "test": args.test_count,
+                          "seed": args.seed},
+             "imgsz": args.imgsz, "weights": args.weights}
+    results: dict[str, Any] = setup | {"budgets": {}}
+    if args.out.exists() and not args.fresh:  # keep what an earlier run of this setup measured
+        earlier = json.loads(args.out.read_text())
+        if all(earlier.get(k) == v for k, v in setup.items()):
+            results["budgets"] = earlier.get("budgets", {})
     budgets = [(f"{m:g}min", ["--minutes", f"{m:g}"]) for m in args.minutes]
     if args.epochs:
         budgets.append((f"{args.epochs}ep", ["--epochs", str(args.epochs)]))

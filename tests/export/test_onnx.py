@@ -224,12 +224,13 @@ def test_runtime_imports_no_torch(static_path: Path) -> None:
 
 
 def test_keypoint_refiner_exports_with_parity(tmp_path: Path) -> None:
-    """A network with the keypoint refiner (``kpt_refine``) exports with GridSample and agrees
-    with torch, at the trace size and another; opsets without GridSample are refused."""
+    """A network with the keypoint refiner (``kpt_refine``, a 3 x 3 patch) exports with
+    GridSample and agrees with torch, at the trace size and another; opsets without
+    GridSample are refused."""
     from dataclasses import replace
 
     torch.manual_seed(0)
-    net = YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=8)).eval()
+    net = YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=8, kpt_refine_patch=3)).eval()
     with torch.no_grad():  # a refiner that shifts: its last layer is zero when new
         net.refiner.mlp.weight2.normal_(0.0, 0.5)
         net.refiner.mlp.bias2.normal_(0.0, 0.5)

@@ -97,3 +97,30 @@ def test_refiner_learns_to_move_keypoints_onto_a_bright_dot() -> None:
 def test_negative_channels_is_refused() -> None:
     with pytest.raises(ValueError, match="kpt_refine"):
         YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=-1))
+
+
+def test_patch_samples_a_grid_one_fine_cell_apart() -> None:
+    """With ``patch=3`` the MLP reads the fine map at the keypoint and at the eight points
+    4 px around it: on a map whose value is each cell's x pixel, the nine samples are the
+    keypoint's x plus -4, 0 or 4."""
+    refiner = KeypointRefiner(in_channels=1, channels=1, num_classes=1, num_keypoints=1,
+                              strides=(8.0,), patch=3)
+    refiner.fine = torch.nn.Identity()
+    seen = []
+    refiner.mlp.register_forward_hook(lambda module, inputs, output: seen.append(inputs[0]))
+    centres = torch.arange(16.0) * 4 + 2  # x pixel of each stride-4 cell of a 64 px image
+    stride4 = centres.view(1, 1, 1, 16).expand(1, 1, 16, 16).contiguous()
+    raw = torch.zeros(1, 1, 8, 8, 5 + 1 + 3)
+    cells = torch.arange(8.0)
+    raw[0, 0, :, :, 6] = ((27.0 / 8 + 0.5 - cells) / 2)[None, :]  # every keypoint at x = 27
+    raw[0, 0, :, :, 7] = ((30.0 / 8 + 0.5 - cells) / 2)[:, None]  # and y = 30
+    with torch.no_grad():
+        refiner([raw], stride4)
+    samples = seen[0].reshape(-1, 9)  # (candidates, 3 x 3 points)
+    expected = torch.tensor([23.0, 27.0, 31.0] * 3)
+    torch.testing.assert_close(samples, expected.expand_as(samples))
+
+
+def test_even_patch_is_refused() -> None:
+    with pytest.raises(ValueError, match="kpt_refine_patch"):
+        YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=16, kpt_refine_patch=2))

@@ -3,8 +3,9 @@
 The head places a keypoint from the features of its box's cell (stride 8 or coarser), so a
 keypoint's last few pixels come from coarse features. :class:`KeypointRefiner` decodes every
 candidate's keypoints to pixels, samples a stride-4 feature map at each one (bilinear, with
-the position detached), and a small per-slot MLP predicts a shift in pixels that is folded
-back into the raw keypoint values. The raw output keeps its layout
+the position detached; or a ``patch`` x ``patch`` grid of points around it, one fine cell
+apart), and a small per-slot MLP predicts a shift in pixels that is folded back into the raw
+keypoint values. The raw output keeps its layout
 ``(B, A, H, W, 5 + nc + 3K)``, so decoding, the loss and the export read it unchanged. The
 MLP's last layer starts at zero: a new refiner changes nothing until it has learnt.
 """
@@ -33,17 +34,25 @@ class KeypointRefiner(nn.Module):
         num_classes, num_keypoints: 2 and 6 for tea shoots.
         strides: pixels per cell of each output level, e.g. ``(8, 16, 32)``.
         reach: pixels of shift per unit of the MLP's output (the fine map's stride).
+        patch: points sampled per keypoint, ``patch`` x ``patch`` around it, ``FINE_STRIDE``
+            pixels apart (1: the keypoint alone; odd).
     """
 
     def __init__(self, in_channels: int, channels: int, num_classes: int, num_keypoints: int,
-                 strides: tuple[float, ...], reach: float = FINE_STRIDE) -> None:
+                 strides: tuple[float, ...], reach: float = FINE_STRIDE, patch: int = 1) -> None:
         super().__init__()
+        if patch < 1 or patch % 2 == 0:
+            raise ValueError(f"kpt_refine_patch {patch}: give an odd number, 1 or more")
+        steps = torch.arange(patch, dtype=torch.float32) - (patch - 1) / 2
+        offsets = torch.stack(torch.meshgrid(steps, steps, indexing="xy"), dim=-1)
+        self.register_buffer("offsets", offsets.reshape(1, 1, patch * patch, 2) * FINE_STRIDE,
+                             persistent=False)  # pixels, (1, 1, P, 2) x then y
         self.num_keypoints = num_keypoints
         self.kpt_start = 5 + num_classes
         self.strides = tuple(float(s) for s in strides)
         self.reach = float(reach)
         self.fine = nn.Sequential(Conv(in_channels, channels, 1), Conv(channels, channels, 3))
-        self.mlp = SlotMLP(num_keypoints, channels, channels, 2)
+        self.mlp = SlotMLP(num_keypoints, patch * patch * channels, channels, 2)
 
     def forward(self, outputs: list[torch.Tensor], stride4: torch.Tensor,
                 channels_first: bool = False) -> list[torch.Tensor]:
@@ -66,13 +75,16 @@ class KeypointRefiner(nn.Module):
         kxy, conf = kpt[:, :, :, :, :, 0:2], kpt[:, :, :, :, :, 2:3]
         grid = make_grid(h, w, x.device, x.dtype).view(1, 1, h, w, 2)  # cells
         pixels = decode_keypoints(kxy.detach(), grid, stride)  # (B, A, H, W, K, 2)
+        points = self.offsets.shape[2]
         # grid_sample's (-1, 1) spans the fine map's outer edges: the image's W x H pixels
         width, height = fine.shape[3] * FINE_STRIDE, fine.shape[2] * FINE_STRIDE
-        where = torch.cat((pixels[:, :, :, :, :, 0:1] / width,
-                           pixels[:, :, :, :, :, 1:2] / height), dim=5) * 2 - 1
-        sampled = F.grid_sample(fine, where.reshape(b, a * h * w * k, 1, 2), mode="bilinear",
-                                padding_mode="border", align_corners=False)  # (B, C, AHWK, 1)
-        sampled = sampled.reshape(b, c, a * h * w, k).permute(0, 3, 2, 1)  # (B, K, A*H*W, C)
+        where = pixels.reshape(b, a * h * w * k, 1, 2) + self.offsets.to(x.dtype)  # (B, N, P, 2)
+        where = torch.cat((where[:, :, :, 0:1] / width, where[:, :, :, 1:2] / height),
+                          dim=3) * 2 - 1
+        sampled = F.grid_sample(fine, where, mode="bilinear", padding_mode="border",
+                                align_corners=False)  # (B, C, AHWK, P)
+        sampled = sampled.reshape(b, c, a * h * w, k, points).permute(0, 3, 2, 4, 1)
+        sampled = sampled.reshape(b, k, a * h * w, points * c)  # (B, K, A*H*W, P*C)
         shift = self.mlp(sampled).reshape(b, k, a, h, w, 2).permute(0, 2, 3, 4, 1, 5)
         kxy = kxy + shift * (self.reach / (2 * stride))  # raw units: 2 * stride pixels
         kpt = torch.cat((kxy, conf), dim=5).reshape(b, a, h, w, 3 * k)

@@ -109,6 +109,9 @@ class ModelConfig:
     """Channels of the keypoint refiner (:class:`~yolopc.models.refine.KeypointRefiner`):
     every candidate's keypoints shifted by an MLP from stride-4 features sampled where the
     head put them, at every level; 0: none, as the paper."""
+    kpt_refine_patch: int = 1
+    """Points the refiner samples per keypoint: a ``kpt_refine_patch`` x ``kpt_refine_patch``
+    grid around it, one stride-4 cell apart (1: the keypoint alone)."""
     num_levels: int = 4
     stem: str = "reorg"
     channel_multiple: int = 8
@@ -332,7 +335,8 @@ class YOLOPose(nn.Module):
         self.refiner = None
         if config.kpt_refine:
             self.refiner = KeypointRefiner(backbone_widths[1], config.kpt_refine,
-                                           config.num_classes, config.num_keypoints, strides)
+                                           config.num_classes, config.num_keypoints, strides,
+                                           patch=config.kpt_refine_patch)
         self.register_buffer("strides", torch.tensor(strides, dtype=torch.float32))
         self.register_buffer("anchors", torch.tensor(config.anchors[:levels], dtype=torch.float32)
                              .view(levels, -1, 2))

@@ -14,7 +14,7 @@ from yolopc.models.yolo_pose import YOLOPose, preset
 
 def _pair() -> tuple[YOLOPose, YOLOPose]:
     torch.manual_seed(0)
-    base = YOLOPose(preset("yolo-pc-n")).eval()
+    base = YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=0)).eval()
     refined = YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=16)).eval()
     result = refined.load_state_dict(base.state_dict(), strict=False)
     assert result.unexpected_keys == []
@@ -124,3 +124,17 @@ def test_patch_samples_a_grid_one_fine_cell_apart() -> None:
 def test_even_patch_is_refused() -> None:
     with pytest.raises(ValueError, match="kpt_refine_patch"):
         YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=16, kpt_refine_patch=2))
+
+
+def test_the_nano_refines_and_older_checkpoints_keep_none() -> None:
+    """The nano presets carry a 32-channel refiner (R36 in docs/keypoints.md), the paper's
+    sizes none; a config saved before the option (no ``kpt_refine`` key) builds without one."""
+    from yolopc.models.yolo_pose import ModelConfig
+
+    assert preset("yolo-pc-n").kpt_refine == 32 and preset("ghost-n").kpt_refine == 32
+    assert preset("yolo-pc-s").kpt_refine == 0 and preset("yolo-pc").kpt_refine == 0
+    assert YOLOPose(preset("yolo-pc-n")).refiner is not None
+    old = preset("yolo-pc-n").to_dict()
+    del old["kpt_refine"], old["kpt_refine_patch"]
+    config = ModelConfig.from_dict(old)
+    assert config.kpt_refine == 0 and YOLOPose(config).refiner is None

@@ -272,23 +272,30 @@ def test_unknown_preset_lists_the_choices():
 
 
 def test_gradient_reaches_every_parameter():
-    """Every parameter learns; the snake offset convs once their zero-started scale moves."""
+    """Every parameter learns; the snake offset convs and the refiner's first layers once the
+    zero-started layers after them move."""
     torch.manual_seed(0)
     model = YOLOPose(preset("yolo-pc-n")).train()
     snakes = [m for m in model.modules() if isinstance(m, SnakeConv)]
     outputs = model(torch.rand(2, 3, 128, 128))
     loss = sum((o * torch.randn_like(o)).sum() for o in outputs)
     loss.backward()
-    missing = [n for n, p in model.named_parameters()
-               if (p.grad is None or not torch.any(p.grad != 0))
-               and not n.endswith("offset.conv.weight")]
-    assert missing == []
+
+    def without_gradient(skip: tuple[str, ...]) -> list[str]:
+        return [n for n, p in model.named_parameters()
+                if (p.grad is None or not torch.any(p.grad != 0)) and not n.startswith(skip)
+                and not n.endswith(skip)]
+
+    before_refiner = ("refiner.fine.", "refiner.mlp.weight1", "refiner.mlp.bias1")
+    assert without_gradient(("offset.conv.weight", *before_refiner)) == []
     assert snakes and all(s.offset.bn.weight.grad.abs().sum() > 0 for s in snakes)
     model.zero_grad()
     for snake in snakes:
         torch.nn.init.ones_(snake.offset.bn.weight)
+    with torch.no_grad():
+        model.refiner.mlp.weight2.normal_()
     sum((o * torch.randn_like(o)).sum() for o in model(torch.rand(2, 3, 128, 128))).backward()
-    assert all(s.offset.conv.weight.grad.abs().sum() > 0 for s in snakes)
+    assert without_gradient(()) == []
 
 
 def test_fused_model_matches_unfused():

@@ -126,15 +126,14 @@ def test_even_patch_is_refused() -> None:
         YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=16, kpt_refine_patch=2))
 
 
-def test_the_nano_refines_and_older_checkpoints_keep_none() -> None:
-    """The nano presets carry a 32-channel refiner (R36 in docs/keypoints.md), the paper's
-    sizes none; a config saved before the option (no ``kpt_refine`` key) builds without one."""
+def test_presets_have_no_refiner_and_older_checkpoints_keep_none() -> None:
+    """The refiner is an option (R36 in docs/keypoints.md): no preset carries one; a config
+    saved before the option (no ``kpt_refine`` key) builds without one."""
     from yolopc.models.yolo_pose import ModelConfig
 
-    assert preset("yolo-pc-n").kpt_refine == 32 and preset("ghost-n").kpt_refine == 32
-    assert preset("yolo-pc-s").kpt_refine == 0 and preset("yolo-pc").kpt_refine == 0
-    assert YOLOPose(preset("yolo-pc-n")).refiner is not None
-    old = preset("yolo-pc-n").to_dict()
+    assert preset("yolo-pc-n").kpt_refine == 0 and preset("yolo-pc").kpt_refine == 0
+    assert YOLOPose(preset("yolo-pc-n")).refiner is None
+    old = replace(preset("yolo-pc-n"), kpt_refine=32).to_dict()
     del old["kpt_refine"], old["kpt_refine_patch"]
     config = ModelConfig.from_dict(old)
     assert config.kpt_refine == 0 and YOLOPose(config).refiner is None

@@ -273,9 +273,11 @@ def test_unknown_preset_lists_the_choices():
 
 def test_gradient_reaches_every_parameter():
     """Every parameter learns; the snake offset convs and the refiner's first layers once the
-    zero-started layers after them move."""
+    zero-started layers after them move (the nano with the refiner option, kpt_refine)."""
+    from dataclasses import replace
+
     torch.manual_seed(0)
-    model = YOLOPose(preset("yolo-pc-n")).train()
+    model = YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=16)).train()
     snakes = [m for m in model.modules() if isinstance(m, SnakeConv)]
     outputs = model(torch.rand(2, 3, 128, 128))
     loss = sum((o * torch.randn_like(o)).sum() for o in outputs)

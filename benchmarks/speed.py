@@ -25,7 +25,7 @@ from pathlib import Path
 
 import torch
 
-from helpers import RESULTS
+from helpers import RESULTS, our_model
 from helpers.peers import PEERS, own_peak_rss_mib, peer_model
 
 OURS = ("yolo-pc-n", "yolo-pc-s", "yolo-pc")
@@ -33,12 +33,11 @@ MODES = ("fp32", "fused", "fused+channels_last", "bf16")
 
 
 def build(name: str) -> torch.nn.Module:
-    """A yolopc preset, or an Ultralytics pose model from its YAML (2 classes, 6 keypoints)."""
+    """A yolopc preset (``PRESET+KEY=VALUE`` changes its ModelConfig), or an Ultralytics pose
+    model from its YAML (2 classes, 6 keypoints)."""
     if name in PEERS:
         return peer_model(name)
-    from yolopc.models.yolo_pose import YOLOPose, preset
-
-    return YOLOPose(preset(name)).eval()
+    return our_model(name).eval()
 
 
 def prepare(model: torch.nn.Module, mode: str) -> tuple[torch.nn.Module, Callable]:

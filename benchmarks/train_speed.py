@@ -15,6 +15,9 @@ resident set size (``VmHWM``) after loading the batch and running ``--memory-ste
 
     python benchmarks/train_speed.py                  # yolo-pc-n, yolov8n-pose, yolo26n-pose
     python benchmarks/train_speed.py --models yolo-pc-n --peers yolov8n-pose --steps 5
+    python benchmarks/train_speed.py --models yolo-pc-n yolo-pc-n+kpt_refine=32 --peers yolov8n-pose
+
+A model ``PRESET+KEY=VALUE+...`` is the preset with those ``ModelConfig`` fields changed.
 
 Prints a table and writes ``docs/results/train_speed.json``.
 """
@@ -37,14 +40,13 @@ from typing import Any
 
 import torch
 
-from helpers import RESULTS
+from helpers import RESULTS, our_model
 from helpers.peers import is_peer, own_peak_rss_mib, peer_model
 from yolopc.config import TrainConfig
 from yolopc.data.convert import ConvertOptions, convert_labelme
 from yolopc.data.dataset import TeaShootDataset, build_dataloader
 from yolopc.data.synth import synthesize
 from yolopc.losses.criterion import training_criterion
-from yolopc.models.yolo_pose import YOLOPose, preset
 
 OURS = ("yolo-pc-n",)
 PEERS = ("yolov8n-pose", "yolo26n-pose")
@@ -106,7 +108,7 @@ def training_step(name: str, batch: dict[str, Any]) -> tuple[torch.nn.Module, St
             return loss.sum(), items
     else:
         # channels-last, as yolopc's fit trains (Ultralytics' trainer keeps NCHW)
-        model = YOLOPose(preset(name)).train().to(memory_format=torch.channels_last)
+        model = our_model(name).train().to(memory_format=torch.channels_last)
         images = batch["images"].contiguous(memory_format=torch.channels_last)
         config = TrainConfig()
         criterion = training_criterion(model, config.loss, config.imgsz)

@@ -29,3 +29,15 @@ def package_version(package: str) -> str | None:
         return version(package)
     except PackageNotFoundError:
         return None
+
+
+def our_model(name: str):
+    """``PRESET`` or ``PRESET+KEY=VALUE+...`` (e.g. ``yolo-pc-n+kpt_refine=32``): a new
+    ``YOLOPose`` of the preset with those ``ModelConfig`` fields changed (values read as YAML)."""
+    import yaml
+
+    from yolopc.models.yolo_pose import ModelConfig, YOLOPose, preset
+
+    base, *changes = name.split("+")
+    fields = {key: yaml.safe_load(value) for key, value in (c.split("=", 1) for c in changes)}
+    return YOLOPose(ModelConfig.from_dict({**preset(base).to_dict(), **fields}))

@@ -223,14 +223,17 @@ def test_runtime_imports_no_torch(static_path: Path) -> None:
     assert done.stdout.strip() == f"(2, {n_predictions(IMGSZ, IMGSZ)}, {NO}) ['Bud1', 'Bud2']"
 
 
-def test_keypoint_refiner_exports_with_parity(tmp_path: Path) -> None:
-    """A network with the keypoint refiner (``kpt_refine``, a 3 x 3 patch) exports with
-    GridSample and agrees with torch, at the trace size and another; opsets without
-    GridSample are refused."""
+@pytest.mark.parametrize("refiner", [{"kpt_refine_patch": 3}, {"kpt_refine_top": 40}])
+def test_keypoint_refiner_exports_with_parity(tmp_path: Path, refiner: dict) -> None:
+    """A network with the keypoint refiner (``kpt_refine``: with a 3 x 3 patch; refining the
+    40 candidates of highest objectness alone) exports with GridSample and agrees with torch,
+    at the trace size and another; opsets without GridSample are refused. Candidates that tie
+    with the 40th objectness are left out of the comparison: which of them a top-k takes is
+    the runtime's choice (a random network's coarse level has many equal scores)."""
     from dataclasses import replace
 
     torch.manual_seed(0)
-    net = YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=8, kpt_refine_patch=3)).eval()
+    net = YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=8, **refiner)).eval()
     with torch.no_grad():  # a refiner that shifts: its last layer is zero when new
         net.refiner.mlp.weight2.normal_(0.0, 0.5)
         net.refiner.mlp.bias2.normal_(0.0, 0.5)
@@ -240,6 +243,13 @@ def test_keypoint_refiner_exports_with_parity(tmp_path: Path) -> None:
     runner = OnnxPoseModel(path, threads=1)
     for shape in ((1, 3, IMGSZ, IMGSZ), (2, 3, 192, 128)):
         x = images(shape, seed=3)
-        assert_parity(runner(x), torch_predictions(reference, x), max(shape[2:]))
+        actual, expected = runner(x), torch_predictions(reference, x)
+        if net.config.kpt_refine_top:
+            objectness = expected[..., 4]
+            cut = np.sort(objectness, axis=1)[:, -net.config.kpt_refine_top][:, None]
+            clear = np.abs(objectness - cut).min(axis=0) > 1e-5  # no image ties there
+            assert clear.sum() > 0.9 * clear.size
+            actual, expected = actual[:, clear], expected[:, clear]
+        assert_parity(actual, expected, max(shape[2:]))
     with pytest.raises(ValueError, match="GridSample"):
         export_onnx(net, tmp_path / "old.onnx", imgsz=IMGSZ, opset=15)

@@ -137,3 +137,31 @@ def test_presets_have_no_refiner_and_older_checkpoints_keep_none() -> None:
     del old["kpt_refine"], old["kpt_refine_patch"]
     config = ModelConfig.from_dict(old)
     assert config.kpt_refine == 0 and YOLOPose(config).refiner is None
+
+
+def test_top_refines_the_highest_objectness_candidates_alone() -> None:
+    """``top=T``: the T candidates of each image with the highest objectness (over all
+    levels) get exactly the shift that refining every candidate gives them; the others keep
+    the head's keypoints."""
+    torch.manual_seed(0)
+    every = KeypointRefiner(in_channels=8, channels=8, num_classes=2, num_keypoints=6,
+                            strides=(8.0, 16.0))
+    with torch.no_grad():
+        every.mlp.weight2.normal_()
+    top = KeypointRefiner(in_channels=8, channels=8, num_classes=2, num_keypoints=6,
+                          strides=(8.0, 16.0), top=5)
+    top.load_state_dict(every.state_dict())
+    raw = [torch.randn(2, 3, 8, 8, 5 + 2 + 18), torch.randn(2, 3, 4, 4, 5 + 2 + 18)]
+    stride4 = torch.randn(2, 8, 16, 16)
+    every.eval(), top.eval()
+    with torch.no_grad():
+        full, some = every(raw, stride4), top(raw, stride4)
+    flat = [torch.cat([x.reshape(2, -1, 25) for x in out], dim=1) for out in (raw, full, some)]
+    before, refined, chosen = flat
+    picked = before[:, :, 4].topk(5, dim=1).indices
+    for image in range(2):
+        mask = torch.zeros(before.shape[1], dtype=torch.bool)
+        mask[picked[image]] = True
+        torch.testing.assert_close(chosen[image, mask], refined[image, mask])
+        torch.testing.assert_close(chosen[image, ~mask], before[image, ~mask])
+    assert not torch.allclose(refined[:, :, 7:], before[:, :, 7:])

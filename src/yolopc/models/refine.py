@@ -8,6 +8,11 @@ apart), and a small per-slot MLP predicts a shift in pixels that is folded back 
 keypoint values. The raw output keeps its layout
 ``(B, A, H, W, 5 + nc + 3K)``, so decoding, the loss and the export read it unchanged. The
 MLP's last layer starts at zero: a new refiner changes nothing until it has learnt.
+
+With ``top`` > 0 only the ``top`` candidates of each image with the highest objectness (over
+all levels) are refined, the others keep the head's keypoints: the refiner's cost then no
+longer grows with the number of candidates (6300 at 320 px, 25200 at 640), most of which NMS
+drops and the loss never reads.
 """
 
 from __future__ import annotations
@@ -36,11 +41,16 @@ class KeypointRefiner(nn.Module):
         reach: pixels of shift per unit of the MLP's output (the fine map's stride).
         patch: points sampled per keypoint, ``patch`` x ``patch`` around it, ``FINE_STRIDE``
             pixels apart (1: the keypoint alone; odd).
+        top: candidates refined per image, those of highest objectness (0: every one).
     """
 
     def __init__(self, in_channels: int, channels: int, num_classes: int, num_keypoints: int,
-                 strides: tuple[float, ...], reach: float = FINE_STRIDE, patch: int = 1) -> None:
+                 strides: tuple[float, ...], reach: float = FINE_STRIDE, patch: int = 1,
+                 top: int = 0) -> None:
         super().__init__()
+        if top < 0:
+            raise ValueError(f"kpt_refine_top {top}: give 0 (every candidate) or more")
+        self.top = top
         if patch < 1 or patch % 2 == 0:
             raise ValueError(f"kpt_refine_patch {patch}: give an odd number, 1 or more")
         steps = torch.arange(patch, dtype=torch.float32) - (patch - 1) / 2
@@ -59,33 +69,70 @@ class KeypointRefiner(nn.Module):
         """outputs: (B, A, H_l, W_l, NO) per level, or (B, A, NO, H_l, W_l) with
         ``channels_first``; stride4: (B, in_channels, H / 4, W / 4) -> outputs alike."""
         fine = self.fine(stride4)
+        levels = [x.permute(0, 1, 3, 4, 2) if channels_first else x for x in outputs]
+        if self.top:
+            levels = self._refine_top(levels, fine)
+        else:
+            levels = [self._refine_level(x, fine, s) for x, s in zip(levels, self.strides)]
+        return [x.permute(0, 1, 4, 2, 3) if channels_first else x for x in levels]
+
+    def _shift(self, pixels: torch.Tensor, fine: torch.Tensor) -> torch.Tensor:
+        """pixels: (B, N, K, 2) keypoints, x y pixels -> (B, N, K, 2) the MLP's shifts, in
+        units of ``reach`` pixels."""
+        b, n, k, _ = pixels.shape
+        c, points = fine.shape[1], self.offsets.shape[2]
+        # grid_sample's (-1, 1) spans the fine map's outer edges: the image's W x H pixels
+        width, height = fine.shape[3] * FINE_STRIDE, fine.shape[2] * FINE_STRIDE
+        where = pixels.reshape(b, n * k, 1, 2) + self.offsets.to(pixels.dtype)  # (B, NK, P, 2)
+        where = torch.cat((where[:, :, :, 0:1] / width, where[:, :, :, 1:2] / height),
+                          dim=3) * 2 - 1
+        sampled = F.grid_sample(fine, where, mode="bilinear", padding_mode="border",
+                                align_corners=False)  # (B, C, NK, P)
+        sampled = sampled.reshape(b, c, n, k, points).permute(0, 3, 2, 4, 1)
+        sampled = sampled.reshape(b, k, n, points * c)  # (B, K, N, P*C)
+        return self.mlp(sampled).permute(0, 2, 1, 3)  # (B, N, K, 2)
+
+    def _refine_top(self, levels: list[torch.Tensor], fine: torch.Tensor) -> list[torch.Tensor]:
+        """Every level's (B, A, H, W, NO) raw -> the same, the keypoints of each image's
+        ``top`` candidates of highest objectness shifted."""
+        b, k = levels[0].shape[0], self.num_keypoints
+        raws, pixels, objectness, scales, sizes = [], [], [], [], []
+        for x, stride in zip(levels, self.strides):
+            _, a, h, w, _ = x.shape
+            kxy = x[:, :, :, :, self.kpt_start:].reshape(b, a, h, w, k, 3)[:, :, :, :, :, 0:2]
+            grid = make_grid(h, w, x.device, x.dtype).view(1, 1, h, w, 2)
+            raws.append(kxy.reshape(b, a * h * w, k, 2))
+            pixels.append(decode_keypoints(kxy.detach(), grid, stride).reshape(b, a * h * w, k, 2))
+            objectness.append(x[:, :, :, :, 4].detach().reshape(b, a * h * w))
+            scales.append(torch.full((a * h * w,), self.reach / (2 * stride), device=x.device,
+                                     dtype=x.dtype))  # raw units per unit of shift
+            sizes.append(a * h * w)
+        pixels, objectness = torch.cat(pixels, dim=1), torch.cat(objectness, dim=1)
+        top = min(self.top, objectness.shape[1])
+        index = objectness.topk(top, dim=1).indices  # (B, T)
+        where = index.reshape(b, top, 1, 1).expand(b, top, k, 2)
+        shift = self._shift(pixels.gather(1, where), fine)  # (B, T, K, 2)
+        shift = shift * torch.cat(scales)[index].reshape(b, top, 1, 1)
+        delta = torch.zeros_like(pixels).scatter(1, where, shift)  # (B, N, K, 2) raw units
         refined = []
-        for x, stride in zip(outputs, self.strides):
-            last = x.permute(0, 1, 3, 4, 2) if channels_first else x
-            last = self._refine_level(last, fine, stride)
-            refined.append(last.permute(0, 1, 4, 2, 3) if channels_first else last)
+        for x, raw, part in zip(levels, raws, delta.split(sizes, dim=1)):
+            _, a, h, w, no = x.shape
+            kpt = x[:, :, :, :, self.kpt_start:].reshape(b, a * h * w, k, 3)
+            kpt = torch.cat((raw + part, kpt[:, :, :, 2:3]), dim=3).reshape(b, a, h, w, 3 * k)
+            refined.append(torch.cat((x[:, :, :, :, :self.kpt_start], kpt), dim=4))
         return refined
 
     def _refine_level(self, x: torch.Tensor, fine: torch.Tensor, stride: float) -> torch.Tensor:
         """x: (B, A, H, W, NO) raw -> the same with the keypoints' raw x, y shifted."""
         # explicit dimensions throughout, no ellipsis: the ONNX export keeps H and W dynamic
         b, a, h, w, _ = x.shape
-        k, c = self.num_keypoints, fine.shape[1]
+        k = self.num_keypoints
         kpt = x[:, :, :, :, self.kpt_start:].reshape(b, a, h, w, k, 3)
         kxy, conf = kpt[:, :, :, :, :, 0:2], kpt[:, :, :, :, :, 2:3]
         grid = make_grid(h, w, x.device, x.dtype).view(1, 1, h, w, 2)  # cells
         pixels = decode_keypoints(kxy.detach(), grid, stride)  # (B, A, H, W, K, 2)
-        points = self.offsets.shape[2]
-        # grid_sample's (-1, 1) spans the fine map's outer edges: the image's W x H pixels
-        width, height = fine.shape[3] * FINE_STRIDE, fine.shape[2] * FINE_STRIDE
-        where = pixels.reshape(b, a * h * w * k, 1, 2) + self.offsets.to(x.dtype)  # (B, N, P, 2)
-        where = torch.cat((where[:, :, :, 0:1] / width, where[:, :, :, 1:2] / height),
-                          dim=3) * 2 - 1
-        sampled = F.grid_sample(fine, where, mode="bilinear", padding_mode="border",
-                                align_corners=False)  # (B, C, AHWK, P)
-        sampled = sampled.reshape(b, c, a * h * w, k, points).permute(0, 3, 2, 4, 1)
-        sampled = sampled.reshape(b, k, a * h * w, points * c)  # (B, K, A*H*W, P*C)
-        shift = self.mlp(sampled).reshape(b, k, a, h, w, 2).permute(0, 2, 3, 4, 1, 5)
+        shift = self._shift(pixels.reshape(b, a * h * w, k, 2), fine)  # (B, AHW, K, 2)
+        shift = shift.reshape(b, a, h, w, k, 2)
         kxy = kxy + shift * (self.reach / (2 * stride))  # raw units: 2 * stride pixels
         kpt = torch.cat((kxy, conf), dim=5).reshape(b, a, h, w, 3 * k)
         return torch.cat((x[:, :, :, :, :self.kpt_start], kpt), dim=4)

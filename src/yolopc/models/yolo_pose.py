@@ -113,6 +113,9 @@ class ModelConfig:
     kpt_refine_patch: int = 1
     """Points the refiner samples per keypoint: a ``kpt_refine_patch`` x ``kpt_refine_patch``
     grid around it, one stride-4 cell apart (1: the keypoint alone)."""
+    kpt_refine_top: int = 0
+    """Candidates the refiner shifts per image, those of highest objectness over all levels;
+    the others keep the head's keypoints (0: every candidate)."""
     num_levels: int = 4
     stem: str = "reorg"
     channel_multiple: int = 8
@@ -337,7 +340,8 @@ class YOLOPose(nn.Module):
         if config.kpt_refine:
             self.refiner = KeypointRefiner(backbone_widths[1], config.kpt_refine,
                                            config.num_classes, config.num_keypoints, strides,
-                                           patch=config.kpt_refine_patch)
+                                           patch=config.kpt_refine_patch,
+                                           top=config.kpt_refine_top)
         self.register_buffer("strides", torch.tensor(strides, dtype=torch.float32))
         self.register_buffer("anchors", torch.tensor(config.anchors[:levels], dtype=torch.float32)
                              .view(levels, -1, 2))

@@ -116,7 +116,7 @@ class KeypointRefiner(nn.Module):
         delta = torch.zeros_like(pixels).scatter(1, where, shift)  # (B, N, K, 2) raw units
         refined = []
         for x, raw, part in zip(levels, raws, delta.split(sizes, dim=1)):
-            _, a, h, w, no = x.shape
+            _, a, h, w, _ = x.shape
             kpt = x[:, :, :, :, self.kpt_start:].reshape(b, a * h * w, k, 3)
             kpt = torch.cat((raw + part, kpt[:, :, :, 2:3]), dim=3).reshape(b, a, h, w, 3 * k)
             refined.append(torch.cat((x[:, :, :, :, :self.kpt_start], kpt), dim=4))

@@ -70,11 +70,44 @@ class KeypointRefiner(nn.Module):
         ``channels_first``; stride4: (B, in_channels, H / 4, W / 4) -> outputs alike."""
         fine = self.fine(stride4)
         levels = [x.permute(0, 1, 3, 4, 2) if channels_first else x for x in outputs]
+        refined = self._refine(levels, fine)
+        return [x.permute(0, 1, 4, 2, 3) if channels_first else x for x in refined]
+
+    def _refine(self, levels: list[torch.Tensor], fine: torch.Tensor) -> list[torch.Tensor]:
+        """Every level's (B, A, H, W, NO) raw -> the same with the keypoints' raw x, y shifted:
+        every candidate's, or with ``top`` those of each image's ``top`` candidates of highest
+        objectness. The candidates of all levels are refined together, flattened to (B, N)."""
+        # explicit dimensions throughout, no ellipsis: the ONNX export keeps H and W dynamic
+        b, k = levels[0].shape[0], self.num_keypoints
+        raws, pixels, objectness, scales, sizes = [], [], [], [], []
+        for x, stride in zip(levels, self.strides):
+            _, a, h, w, _ = x.shape
+            kxy = x[:, :, :, :, self.kpt_start:].reshape(b, a, h, w, k, 3)[:, :, :, :, :, 0:2]
+            grid = make_grid(h, w, x.device, x.dtype).view(1, 1, h, w, 2)  # cells
+            raws.append(kxy.reshape(b, a * h * w, k, 2))
+            pixels.append(decode_keypoints(kxy.detach(), grid, stride).reshape(b, a * h * w, k, 2))
+            objectness.append(x[:, :, :, :, 4].detach().reshape(b, a * h * w))
+            scales.append(torch.full((a * h * w,), self.reach / (2 * stride), device=x.device,
+                                     dtype=x.dtype))  # raw units (2 * stride px) per unit
+            sizes.append(a * h * w)
+        pixels, scales = torch.cat(pixels, dim=1), torch.cat(scales)  # (B, N, K, 2), (N,)
         if self.top:
-            levels = self._refine_top(levels, fine)
+            objectness = torch.cat(objectness, dim=1)  # (B, N)
+            top = min(self.top, objectness.shape[1])
+            index = objectness.topk(top, dim=1).indices  # (B, T)
+            where = index.reshape(b, top, 1, 1).expand(b, top, k, 2)
+            shift = self._shift(pixels.gather(1, where), fine)  # (B, T, K, 2)
+            shift = shift * scales[index].reshape(b, top, 1, 1)
+            delta = torch.zeros_like(pixels).scatter(1, where, shift)  # (B, N, K, 2) raw units
         else:
-            levels = [self._refine_level(x, fine, s) for x, s in zip(levels, self.strides)]
-        return [x.permute(0, 1, 4, 2, 3) if channels_first else x for x in levels]
+            delta = self._shift(pixels, fine) * scales.reshape(1, -1, 1, 1)
+        refined = []
+        for x, raw, part in zip(levels, raws, delta.split(sizes, dim=1)):
+            _, a, h, w, _ = x.shape
+            kpt = x[:, :, :, :, self.kpt_start:].reshape(b, a * h * w, k, 3)
+            kpt = torch.cat((raw + part, kpt[:, :, :, 2:3]), dim=3).reshape(b, a, h, w, 3 * k)
+            refined.append(torch.cat((x[:, :, :, :, :self.kpt_start], kpt), dim=4))
+        return refined
 
     def _shift(self, pixels: torch.Tensor, fine: torch.Tensor) -> torch.Tensor:
         """pixels: (B, N, K, 2) keypoints, x y pixels -> (B, N, K, 2) the MLP's shifts, in
@@ -91,51 +124,6 @@ class KeypointRefiner(nn.Module):
         sampled = sampled.reshape(b, c, n, k, points).permute(0, 3, 2, 4, 1)
         sampled = sampled.reshape(b, k, n, points * c)  # (B, K, N, P*C)
         return self.mlp(sampled).permute(0, 2, 1, 3)  # (B, N, K, 2)
-
-    def _refine_top(self, levels: list[torch.Tensor], fine: torch.Tensor) -> list[torch.Tensor]:
-        """Every level's (B, A, H, W, NO) raw -> the same, the keypoints of each image's
-        ``top`` candidates of highest objectness shifted."""
-        b, k = levels[0].shape[0], self.num_keypoints
-        raws, pixels, objectness, scales, sizes = [], [], [], [], []
-        for x, stride in zip(levels, self.strides):
-            _, a, h, w, _ = x.shape
-            kxy = x[:, :, :, :, self.kpt_start:].reshape(b, a, h, w, k, 3)[:, :, :, :, :, 0:2]
-            grid = make_grid(h, w, x.device, x.dtype).view(1, 1, h, w, 2)
-            raws.append(kxy.reshape(b, a * h * w, k, 2))
-            pixels.append(decode_keypoints(kxy.detach(), grid, stride).reshape(b, a * h * w, k, 2))
-            objectness.append(x[:, :, :, :, 4].detach().reshape(b, a * h * w))
-            scales.append(torch.full((a * h * w,), self.reach / (2 * stride), device=x.device,
-                                     dtype=x.dtype))  # raw units per unit of shift
-            sizes.append(a * h * w)
-        pixels, objectness = torch.cat(pixels, dim=1), torch.cat(objectness, dim=1)
-        top = min(self.top, objectness.shape[1])
-        index = objectness.topk(top, dim=1).indices  # (B, T)
-        where = index.reshape(b, top, 1, 1).expand(b, top, k, 2)
-        shift = self._shift(pixels.gather(1, where), fine)  # (B, T, K, 2)
-        shift = shift * torch.cat(scales)[index].reshape(b, top, 1, 1)
-        delta = torch.zeros_like(pixels).scatter(1, where, shift)  # (B, N, K, 2) raw units
-        refined = []
-        for x, raw, part in zip(levels, raws, delta.split(sizes, dim=1)):
-            _, a, h, w, _ = x.shape
-            kpt = x[:, :, :, :, self.kpt_start:].reshape(b, a * h * w, k, 3)
-            kpt = torch.cat((raw + part, kpt[:, :, :, 2:3]), dim=3).reshape(b, a, h, w, 3 * k)
-            refined.append(torch.cat((x[:, :, :, :, :self.kpt_start], kpt), dim=4))
-        return refined
-
-    def _refine_level(self, x: torch.Tensor, fine: torch.Tensor, stride: float) -> torch.Tensor:
-        """x: (B, A, H, W, NO) raw -> the same with the keypoints' raw x, y shifted."""
-        # explicit dimensions throughout, no ellipsis: the ONNX export keeps H and W dynamic
-        b, a, h, w, _ = x.shape
-        k = self.num_keypoints
-        kpt = x[:, :, :, :, self.kpt_start:].reshape(b, a, h, w, k, 3)
-        kxy, conf = kpt[:, :, :, :, :, 0:2], kpt[:, :, :, :, :, 2:3]
-        grid = make_grid(h, w, x.device, x.dtype).view(1, 1, h, w, 2)  # cells
-        pixels = decode_keypoints(kxy.detach(), grid, stride)  # (B, A, H, W, K, 2)
-        shift = self._shift(pixels.reshape(b, a * h * w, k, 2), fine)  # (B, AHW, K, 2)
-        shift = shift.reshape(b, a, h, w, k, 2)
-        kxy = kxy + shift * (self.reach / (2 * stride))  # raw units: 2 * stride pixels
-        kpt = torch.cat((kxy, conf), dim=5).reshape(b, a, h, w, 3 * k)
-        return torch.cat((x[:, :, :, :, :self.kpt_start], kpt), dim=4)
 
 
 class SlotMLP(nn.Module):

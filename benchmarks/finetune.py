@@ -8,7 +8,10 @@ broad corpus of ``benchmarks/pretrain.py``), for each budget of ``--minutes``:
 be downloaded offline), each trained by ``benchmarks/learning.py`` for about that long and
 scored on the test split by ``yolopc val``. ``--epochs N`` adds a run of every model at equal
 epochs instead of equal minutes. The budgets are added to those already in ``--out`` for the
-same held-out set (``--fresh`` starts over), so they can be measured one session at a time.
+same held-out set and the same scratch network (``--fresh`` starts over), so they can be
+measured one session at a time. ``--scratch KEY=VALUE ...`` changes the scratch network
+(``model.kpt_refine=0 model.kpt_refine_top=0``: the nano before its keypoint refiner, as the
+shipped weights are).
 
     python benchmarks/finetune.py --minutes 5 15 30
     python benchmarks/finetune.py --minutes 5 --epochs 10 --synth 320 --size 800 600
@@ -27,6 +30,8 @@ from pathlib import Path
 from typing import Any
 
 from helpers import RESULTS, WORK
+from yolopc.config import parse_overrides
+from yolopc.models.yolo_pose import ModelConfig, preset
 
 COLUMNS = ("box_AP50", "pose_AP50", "APK", "NME")
 HERE = Path(__file__).resolve().parent
@@ -42,9 +47,21 @@ def budget_run(args: argparse.Namespace, budget: list[str], tag: str) -> list[di
                "--threads", str(args.threads), "--work", str(args.work), "--out", str(out),
                "--models", "yolo-pc-n", *args.peers,
                "--variant", f"fine-tuned weights={args.weights}", *budget]
+    if args.scratch:
+        command += ["--no-default", "--variant", "scratch " + " ".join(args.scratch)]
     print("==", " ".join(command), flush=True)
     subprocess.run(command, check=True)
     return json.loads(out.read_text())["rows"]
+
+
+def scratch_model(changes: list[str]) -> dict[str, Any]:
+    """The scratch network's ModelConfig as JSON holds it: the preset with ``model.KEY``
+    changes (a budget is only added to those of the same network)."""
+    fields = {k.removeprefix("model."): v for k, v in parse_overrides(changes).items()}
+    if any(not k.startswith("model.") for k in parse_overrides(changes)):
+        raise SystemExit(f"--scratch {changes}: give model.KEY=VALUE changes of the network")
+    config = ModelConfig.from_dict({**preset("yolo-pc-n").to_dict(), **fields})
+    return json.loads(json.dumps(config.to_dict()))
 
 
 def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -52,7 +69,8 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     table = {r["label"]: {k: r["test"].get(k) for k in COLUMNS} | {
         "train_seconds": r["train_seconds"], "epochs": len(r.get("epochs") or [])
         or r.get("trained_epochs")} for r in rows}
-    scratch, tuned = table.get("yolo-pc-n"), table.get("yolo-pc-n fine-tuned")
+    scratch = table.get("yolo-pc-n") or table.get("yolo-pc-n scratch")
+    tuned = table.get("yolo-pc-n fine-tuned")
     ratios = {}
     if scratch and tuned:
         ratios = {k: (tuned[k] / scratch[k] if scratch[k] else None) for k in COLUMNS}
@@ -75,6 +93,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--work", type=Path, default=WORK / "finetune")
     parser.add_argument("--out", type=Path, default=RESULTS / "finetune.json")
+    parser.add_argument("--scratch", nargs="+", default=[], metavar="model.KEY=VALUE",
+                        help="changes to the scratch network (default: the yolo-pc-n preset)")
     parser.add_argument("--fresh", action="store_true",
                         help="drop the budgets already in --out instead of adding to them")
     args = parser.parse_args()
@@ -82,7 +102,8 @@ def main() -> None:
     setup = {"held_out": {"scenes": args.synth, "size": list(args.size),
                           "difficulty": args.difficulty, "test": args.test_count,
                           "seed": args.seed},
-             "imgsz": args.imgsz, "weights": args.weights}
+             "imgsz": args.imgsz, "weights": args.weights,
+             "scratch_model": scratch_model(args.scratch)}
     results: dict[str, Any] = setup | {"budgets": {}}
     if args.out.exists() and not args.fresh:  # keep what an earlier run of this setup measured
         earlier = json.loads(args.out.read_text())

@@ -27,14 +27,14 @@ SETTINGS = dict(model="yolo-pc-n", imgsz=256, batch=4, nbs=4, workers=0, epochs=
 
 
 def test_yolo_pc_n_overfits_eight_synthetic_images(tmp_path: Path):
-    """Training seeds 0, 1, 2 of these settings reached box AP50 0.753 / 0.731 / 0.866, pose
-    AP50 0.753 / 0.731 / 0.866, APK 96.2 / 97.6 / 97.7 and NME 0.024 / 0.018 / 0.019 on a
-    2-core AMD EPYC (AVX2) CPU with the nano's keypoint towers of four, the same with NMS within
-    and across grades (towers of two: box AP50 0.773 / 0.979 / 0.911 there; 5 x 5 cheap kernels:
-    0.917 / 0.816 / 1.000; the ReOrg stem and two snakes, on an Intel CPU with AVX-512: 0.835 /
-    0.848 / 1.000). The bars sit at least 0.12 below the worst seed (APK 21 points, NME 0.049
-    above it), so another CPU's rounding, which changes the trajectory as another seed does,
-    still clears them."""
+    """Training seeds 0, 1, 2 of these settings reached box AP50 0.905 / 0.915 / 0.817, pose
+    AP50 0.905 / 0.923 / 0.817, APK 97.5 / 97.4 / 95.5 and NME 0.018 / 0.017 / 0.022 on a
+    2-core AMD EPYC (AVX2) CPU with the nano's keypoint refiner (R38; without it: box AP50
+    0.753 / 0.731 / 0.866, APK 96.2 / 97.6 / 97.7, NME 0.024 / 0.018 / 0.019; towers of two:
+    0.773 / 0.979 / 0.911; 5 x 5 cheap kernels: 0.917 / 0.816 / 1.000; the ReOrg stem and two
+    snakes, on an Intel CPU with AVX-512: 0.835 / 0.848 / 1.000). The bars sit at least 0.13
+    below the worst seed (APK 20 points, NME 0.048 above it), so another CPU's rounding, which
+    changes the trajectory as another seed does, still clears them."""
     synthesize(tmp_path / "labelme", 8, seed=1, size=(256, 192), difficulty="easy")
     convert_labelme(tmp_path / "labelme", tmp_path / "ds",
                     ConvertOptions(test_count=0, val_ratio=0.0), progress=False)

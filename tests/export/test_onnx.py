@@ -223,7 +223,8 @@ def test_runtime_imports_no_torch(static_path: Path) -> None:
     assert done.stdout.strip() == f"(2, {n_predictions(IMGSZ, IMGSZ)}, {NO}) ['Bud1', 'Bud2']"
 
 
-@pytest.mark.parametrize("refiner", [{"kpt_refine_patch": 3}, {"kpt_refine_top": 40}])
+@pytest.mark.parametrize("refiner", [{"kpt_refine_patch": 3, "kpt_refine_top": 0},
+                                     {"kpt_refine_top": 40}])
 def test_keypoint_refiner_exports_with_parity(tmp_path: Path, refiner: dict) -> None:
     """A network with the keypoint refiner (``kpt_refine``: with a 3 x 3 patch; refining the
     40 candidates of highest objectness alone) exports with GridSample and agrees with torch,

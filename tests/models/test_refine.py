@@ -15,7 +15,7 @@ from yolopc.models.yolo_pose import YOLOPose, preset
 def _pair() -> tuple[YOLOPose, YOLOPose]:
     torch.manual_seed(0)
     base = YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=0)).eval()
-    refined = YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=16)).eval()
+    refined = YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=16, kpt_refine_top=0)).eval()
     result = refined.load_state_dict(base.state_dict(), strict=False)
     assert result.unexpected_keys == []
     assert result.missing_keys and all(k.startswith("refiner.") for k in result.missing_keys)
@@ -126,15 +126,19 @@ def test_even_patch_is_refused() -> None:
         YOLOPose(replace(preset("yolo-pc-n"), kpt_refine=16, kpt_refine_patch=2))
 
 
-def test_presets_have_no_refiner_and_older_checkpoints_keep_none() -> None:
-    """The refiner is an option (R36 in docs/keypoints.md): no preset carries one; a config
-    saved before the option (no ``kpt_refine`` key) builds without one."""
+def test_nano_alone_carries_the_refiner_and_older_checkpoints_keep_none() -> None:
+    """The nano refines its top 500 candidates (R38 in docs/keypoints.md); the paper's presets
+    keep the paper's head; a config saved before the option (no ``kpt_refine`` key), such as
+    the shipped ``yolo-pc-n-synth``, builds without one."""
     from yolopc.models.yolo_pose import ModelConfig
 
-    assert preset("yolo-pc-n").kpt_refine == 0 and preset("yolo-pc").kpt_refine == 0
-    assert YOLOPose(preset("yolo-pc-n")).refiner is None
-    old = replace(preset("yolo-pc-n"), kpt_refine=32).to_dict()
-    del old["kpt_refine"], old["kpt_refine_patch"]
+    nano = preset("yolo-pc-n")
+    assert (nano.kpt_refine, nano.kpt_refine_top, nano.kpt_refine_patch) == (32, 500, 1)
+    assert isinstance(YOLOPose(nano).refiner, KeypointRefiner)
+    for name in ("yolo-pc", "yolo-pc-s", "yolov7-w6-pose"):
+        assert preset(name).kpt_refine == 0 and YOLOPose(preset(name)).refiner is None
+    old = nano.to_dict()
+    del old["kpt_refine"], old["kpt_refine_patch"], old["kpt_refine_top"]
     config = ModelConfig.from_dict(old)
     assert config.kpt_refine == 0 and YOLOPose(config).refiner is None
 

@@ -34,10 +34,13 @@ of six, one DSConv (the first conv of the stride-16 chain), a stem of one stride
 instead of ReOrg + conv (``stem="conv"``), 3 x 3 cheap kernels in its GhostConvs instead of
 5 x 5 (``ghost_kernel``), and the stride-4 stage, folded to stride 8, read by the finest
 level's keypoint towers beside that level's features (``kpt_detail=32``: keypoints from finer
-detail than the stride-8 boxes need; docs/keypoints.md, R34). It keeps every module of the
-paper: GhostConv, DSConv, ELA-SPPCSPC and, for ``yolo-pc-n``, EIoU. ``stem_channels``
-narrows the stem and the stride-4 stage and ``backbone_chain_depths`` sets the ELAN chain of
-each backbone stage (neither is used by a preset). How each choice was measured: docs/learning.md.
+detail than the stride-8 boxes need; docs/keypoints.md, R34), and a keypoint refiner that
+moves the keypoints of each image's 500 most likely candidates by what the stride-4 features
+show where the head put them (``kpt_refine=32``, ``kpt_refine_top=500``; R36 and R38). It
+keeps every module of the paper: GhostConv, DSConv, ELA-SPPCSPC and, for ``yolo-pc-n``, EIoU.
+``stem_channels`` narrows the stem and the stride-4 stage and ``backbone_chain_depths`` sets
+the ELAN chain of each backbone stage (neither is used by a preset). How each choice was
+measured: docs/learning.md and docs/keypoints.md.
 """
 
 from __future__ import annotations
@@ -108,8 +111,8 @@ class ModelConfig:
     kpt_refine: int = 0
     """Channels of the keypoint refiner (:class:`~yolopc.models.refine.KeypointRefiner`):
     every candidate's keypoints shifted by an MLP from stride-4 features sampled where the
-    head put them, at every level; 0: none, as the paper and the presets (R36 in
-    docs/keypoints.md measures 32 on the nano)."""
+    head put them, at every level; 0: none, as the paper and its presets (the nano has 32:
+    R36 and R38 in docs/keypoints.md)."""
     kpt_refine_patch: int = 1
     """Points the refiner samples per keypoint: a ``kpt_refine_patch`` x ``kpt_refine_patch``
     grid around it, one stride-4 cell apart (1: the keypoint alone)."""
@@ -172,7 +175,8 @@ _PAPER_PRESETS: dict[str, ModelConfig] = {
 }
 
 NANO_TOPOLOGY: dict[str, Any] = {"num_levels": 3, "tower_depth": 4, "dsconv_chain": ((2, 2),),
-                                 "stem": "conv", "ghost_kernel": 3, "kpt_detail": 32}
+                                 "stem": "conv", "ghost_kernel": 3, "kpt_detail": 32,
+                                 "kpt_refine": 32, "kpt_refine_top": 500}
 """What the nano scale changes besides width and depth (see the module docstring)."""
 
 SCALES: dict[str, dict[str, Any]] = {

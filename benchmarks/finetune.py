@@ -57,9 +57,10 @@ def budget_run(args: argparse.Namespace, budget: list[str], tag: str) -> list[di
 def scratch_model(changes: list[str]) -> dict[str, Any]:
     """The scratch network's ModelConfig as JSON holds it: the preset with ``model.KEY``
     changes (a budget is only added to those of the same network)."""
-    fields = {k.removeprefix("model."): v for k, v in parse_overrides(changes).items()}
-    if any(not k.startswith("model.") for k in parse_overrides(changes)):
+    overrides = parse_overrides(changes)
+    if any(not k.startswith("model.") for k in overrides):
         raise SystemExit(f"--scratch {changes}: give model.KEY=VALUE changes of the network")
+    fields = {k.removeprefix("model."): v for k, v in overrides.items()}
     config = ModelConfig.from_dict({**preset("yolo-pc-n").to_dict(), **fields})
     return json.loads(json.dumps(config.to_dict()))
 

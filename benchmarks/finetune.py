@@ -29,7 +29,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from helpers import RESULTS, WORK
+from helpers import RESULTS, WORK, cpu_name
 from yolopc.config import parse_overrides
 from yolopc.models.yolo_pose import ModelConfig, preset
 
@@ -75,7 +75,7 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     ratios = {}
     if scratch and tuned:
         ratios = {k: (tuned[k] / scratch[k] if scratch[k] else None) for k in COLUMNS}
-    return {"models": table, "fine_tuned_over_scratch": ratios}
+    return {"models": table, "fine_tuned_over_scratch": ratios, "cpu": cpu_name()}
 
 
 def main() -> None:

@@ -62,7 +62,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from helpers import RESULTS, WORK, package_version
+from helpers import RESULTS, WORK, cpu_name, package_version
 from helpers.peers import is_peer, offline_ultralytics, ultralytics_predictions
 from yolopc.config import TrainConfig, parse_overrides
 from yolopc.data.augment import augment_dataset, format_augment_report
@@ -574,7 +574,8 @@ def main() -> None:
             "settings": settings, "split": "test", "conf": CONF, "iou": IOU,
             "max_det": MAX_DET, "torch": torch.__version__,
             "ultralytics": package_version("ultralytics"),
-            "machine": platform.processor() or platform.machine(), "rows": rows}, indent=1))
+            "machine": platform.processor() or platform.machine(), "cpu": cpu_name(),
+            "rows": rows}, indent=1))
 
     test = rows[0]["test"] if rows else {}
     print(f"\n{data}: test split {test.get('images')} images / {test.get('instances')} shoots; "

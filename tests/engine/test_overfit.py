@@ -15,26 +15,26 @@ from yolopc.data.synth import synthesize
 from yolopc.engine.evaluate import evaluate
 from yolopc.engine.fit import fit
 
-# 100 epochs of 2 steps (about 2.5 minutes on 2 cores). No augmentation: the point is to fit.
-# The L1 keypoint term gives the keypoints a signal where the wide OKS loss has flattened.
-# Every setting is spelled out (box_weight as when the seeds below were measured), so a change
-# of the training defaults does not move this test's margins unmeasured.
-SETTINGS = dict(model="yolo-pc-n", imgsz=256, batch=4, nbs=4, workers=0, epochs=100,
+# 150 epochs of 2 steps (about 1.5 minutes on a 2-core AMD EPYC, 3-4 on slower CPUs). No
+# augmentation: the point is to fit. The L1 keypoint term gives the keypoints a signal where the
+# wide OKS loss has flattened. Every setting is spelled out (box_weight is the training default),
+# so a change of the training defaults does not move this test's margins unmeasured.
+SETTINGS = dict(model="yolo-pc-n", imgsz=256, batch=4, nbs=4, workers=0, epochs=150,
                 optimizer="AdamW", lr0=0.003, lrf=0.05, schedule="linear", warmup_epochs=0,
-                ema=False, kpt_l1_weight=1.0, box_weight=0.05, val=False, mosaic=0.0,
+                ema=False, kpt_l1_weight=1.0, box_weight=0.5, val=False, mosaic=0.0,
                 close_mosaic=0, translate=0.0, scale=0.0, fliplr=0.0, hsv_h=0.0, hsv_s=0.0,
                 hsv_v=0.0, seed=0)
 
 
 def test_yolo_pc_n_overfits_eight_synthetic_images(tmp_path: Path):
-    """Training seeds 0, 1, 2 of these settings reached box AP50 0.905 / 0.915 / 0.817, pose
-    AP50 0.905 / 0.923 / 0.817, APK 97.5 / 97.4 / 95.5 and NME 0.018 / 0.017 / 0.022 on a
-    2-core AMD EPYC (AVX2) CPU with the nano's keypoint refiner (R38; without it: box AP50
-    0.753 / 0.731 / 0.866, APK 96.2 / 97.6 / 97.7, NME 0.024 / 0.018 / 0.019; towers of two:
-    0.773 / 0.979 / 0.911; 5 x 5 cheap kernels: 0.917 / 0.816 / 1.000; the ReOrg stem and two
-    snakes, on an Intel CPU with AVX-512: 0.835 / 0.848 / 1.000). The bars sit at least 0.13
-    below the worst seed (APK 20 points, NME 0.048 above it), so another CPU's rounding, which
-    changes the trajectory as another seed does, still clears them."""
+    """Seeds 0, 1, 2 of these settings reached box AP50 1.000 / 1.000 / 0.951, pose AP50 the
+    same, APK 98.5 / 99.0 / 98.9 and NME 0.013 / 0.012 / 0.012 on a 2-core AMD EPYC with
+    AVX-512, and box AP50 0.979 / 0.958 / 1.000 (APK 98.6-98.8, NME 0.013) with torch held to
+    AVX2 kernels (``ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2``, which reproduces an AVX2
+    machine's numbers). CPUs round differently, which moves the trajectory as another seed
+    does: the earlier settings (100 epochs, box_weight 0.05) gave seed 0 box AP50 0.904 with
+    AVX2 and 0.574 with AVX-512. The bars sit about 0.2 below the worst run (APK 13 points,
+    NME 3x above it)."""
     synthesize(tmp_path / "labelme", 8, seed=1, size=(256, 192), difficulty="easy")
     convert_labelme(tmp_path / "labelme", tmp_path / "ds",
                     ConvertOptions(test_count=0, val_ratio=0.0), progress=False)
@@ -43,7 +43,7 @@ def test_yolo_pc_n_overfits_eight_synthetic_images(tmp_path: Path):
     model = YOLOPC.load(run / "weights" / "last.pt").model
     images = TeaShootDataset(tmp_path / "ds", "train", 256)
     metrics = evaluate(model, build_dataloader(images, 8), torch.device("cpu"), progress=False)
-    assert metrics["box_AP50"] >= 0.6, metrics
-    assert metrics["pose_AP50"] >= 0.6, metrics
-    assert metrics["APK"] >= 75, metrics
-    assert metrics["NME"] < 0.07, metrics
+    assert metrics["box_AP50"] >= 0.75, metrics
+    assert metrics["pose_AP50"] >= 0.75, metrics
+    assert metrics["APK"] >= 85, metrics
+    assert metrics["NME"] < 0.04, metrics

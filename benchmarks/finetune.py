@@ -29,9 +29,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from helpers import RESULTS, WORK, cpu_name
+from helpers import RESULTS, WORK, cpu_name, model_config
 from yolopc.config import parse_overrides
-from yolopc.models.yolo_pose import ModelConfig, preset
 
 COLUMNS = ("box_AP50", "pose_AP50", "APK", "NME")
 HERE = Path(__file__).resolve().parent
@@ -61,8 +60,7 @@ def scratch_model(changes: list[str]) -> dict[str, Any]:
     if any(not k.startswith("model.") for k in overrides):
         raise SystemExit(f"--scratch {changes}: give model.KEY=VALUE changes of the network")
     fields = {k.removeprefix("model."): v for k, v in overrides.items()}
-    config = ModelConfig.from_dict({**preset("yolo-pc-n").to_dict(), **fields})
-    return json.loads(json.dumps(config.to_dict()))
+    return json.loads(json.dumps(model_config("yolo-pc-n", fields).to_dict()))
 
 
 def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:

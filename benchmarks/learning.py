@@ -62,7 +62,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from helpers import RESULTS, WORK, cpu_name, package_version
+from helpers import RESULTS, WORK, cpu_name, model_config, package_version
 from helpers.peers import is_peer, offline_ultralytics, ultralytics_predictions
 from yolopc.config import TrainConfig, parse_overrides
 from yolopc.data.augment import augment_dataset, format_augment_report
@@ -74,8 +74,7 @@ from yolopc.engine.run_log import metric_columns
 from yolopc.metrics import Detections, Evaluator, load_coco_ground_truth
 from yolopc.metrics.coco_files import coco_results
 from yolopc.models.checkpoint import checkpoint_dict, save_checkpoint
-from yolopc.models.yolo_pose import ModelConfig, YOLOPose
-from yolopc.models.yolo_pose import preset as yolo_preset
+from yolopc.models.yolo_pose import YOLOPose
 
 CONF, IOU, MAX_DET = 0.001, 0.65, 300
 CURVES = ("box_AP50", "pose_AP50", "APK", "NME", "kpt_spread_ratio", "picking_point_px/median")
@@ -158,7 +157,7 @@ def _number(text: str | float | None) -> float | None:
 def initial_weights(preset: str, changes: dict[str, Any], path: Path, seed: int) -> Path:
     """An untrained checkpoint of ``preset`` with ``changes`` to its ModelConfig (a topology
     variant: ``model.num_levels=3``), for ``fit`` to start from."""
-    config = ModelConfig.from_dict({**yolo_preset(preset).to_dict(), **changes})
+    config = model_config(preset, changes)
     torch.manual_seed(seed)
     return save_checkpoint(path, checkpoint_dict(YOLOPose(config)))
 

@@ -3,6 +3,10 @@ folders go, and Ultralytics as an offline peer (``helpers.peers``)."""
 
 import platform
 from pathlib import Path
+from typing import Any
+
+from yolopc.config import parse_overrides
+from yolopc.models.yolo_pose import ModelConfig, YOLOPose, preset
 
 RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results"
 """Where every benchmark writes its JSON (and figures) by default: the evidence the docs cite."""
@@ -31,13 +35,14 @@ def package_version(package: str) -> str | None:
         return None
 
 
-def our_model(name: str):
+def model_config(preset_name: str, changes: dict[str, Any]) -> ModelConfig:
+    """The ``ModelConfig`` of a yolopc preset with ``changes`` to its fields (unknown keys
+    refused, lists read as the tuples the config holds)."""
+    return ModelConfig.from_dict({**preset(preset_name).to_dict(), **changes})
+
+
+def our_model(name: str) -> YOLOPose:
     """``PRESET`` or ``PRESET+KEY=VALUE+...`` (e.g. ``yolo-pc-n+kpt_refine=32``): a new
     ``YOLOPose`` of the preset with those ``ModelConfig`` fields changed (values read as YAML)."""
-    import yaml
-
-    from yolopc.models.yolo_pose import ModelConfig, YOLOPose, preset
-
     base, *changes = name.split("+")
-    fields = {key: yaml.safe_load(value) for key, value in (c.split("=", 1) for c in changes)}
-    return YOLOPose(ModelConfig.from_dict({**preset(base).to_dict(), **fields}))
+    return YOLOPose(model_config(base, parse_overrides(changes)))

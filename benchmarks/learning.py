@@ -528,6 +528,10 @@ def main() -> None:
         return
     if (args.data is None) == (args.synth is None):
         parser.error("give --data or --synth")
+    peers = [name for name in args.models if is_peer(name)]
+    if peers and package_version("ultralytics") is None:  # before anything trains
+        parser.error(f"--models names {', '.join(peers)}, but Ultralytics is not installed: "
+                     'pip install -e ".[peers]", or leave the peers out')
     if args.minutes:
         # the cap the time limit shortens, as in yolopc demo; optimizer=auto counts its steps
         # from it (below 10,000: AdamW), for yolopc and Ultralytics alike

@@ -15,14 +15,20 @@ WORK = Path(__file__).resolve().parents[1] / "work"
 
 
 def cpu_name() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), to print beside every timing."""
+    """The CPU's model name (``/proc/cpuinfo``) and the vector kernels torch runs on it
+    (e.g. ``AMD EPYC (torch AVX512)``), to print beside every timing and learning result:
+    CPUs of one name differ in both, and the kernels change a training run's trajectory."""
+    import torch
+
+    name = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+                name = line.split(":", 1)[1].strip()
+                break
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    return f"{name} (torch {torch.backends.cpu.get_cpu_capability()})"
 
 
 def package_version(package: str) -> str | None:

@@ -5,6 +5,8 @@ import platform
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from yolopc.config import parse_overrides
 from yolopc.models.yolo_pose import ModelConfig, YOLOPose, preset
 
@@ -18,8 +20,6 @@ def cpu_name() -> str:
     """The CPU's model name (``/proc/cpuinfo``) and the vector kernels torch runs on it
     (e.g. ``AMD EPYC (torch AVX512)``), to print beside every timing and learning result:
     CPUs of one name differ in both, and the kernels change a training run's trajectory."""
-    import torch
-
     name = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():

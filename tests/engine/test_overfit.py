@@ -15,7 +15,7 @@ from yolopc.data.synth import synthesize
 from yolopc.engine.evaluate import evaluate
 from yolopc.engine.fit import fit
 
-# 150 epochs of 2 steps (about 1.5 minutes on a 2-core AMD EPYC, 3-4 on slower CPUs). No
+# 150 epochs of 2 steps (the test took 2.5 minutes on a 2-core AMD EPYC with AVX-512). No
 # augmentation: the point is to fit. The L1 keypoint term gives the keypoints a signal where the
 # wide OKS loss has flattened. Every setting is spelled out (box_weight is the training default),
 # so a change of the training defaults does not move this test's margins unmeasured.

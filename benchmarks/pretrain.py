@@ -12,7 +12,7 @@ budget, CPU, val metrics, sha256 of the weights) where ``--weights yolo-pc-n-syn
     python benchmarks/pretrain.py --device cuda --images 8000 --epochs 100 --imgsz 640 --ship
 
 Prints the curves as a table, writes ``--out`` (default ``docs/results/pretrain.json``) and
-``pretrain_curves.png`` beside it.
+``<out stem>_curves.png`` beside it.
 """
 
 from __future__ import annotations
@@ -154,7 +154,7 @@ def main() -> None:
                                  FOLDER / NAMED_WEIGHTS[NAME])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1))
-    plot(curves, args.out.with_name("pretrain_curves.png"))
+    plot(curves, args.out.with_name(f"{args.out.stem}_curves.png"))
     print(f"{'epoch':>5} {'s':>7} {'loss':>7} " + " ".join(f"{k:>9}" for k in CURVES))
     for c in curves:
         print(f"{c['epoch']:>5} {c['seconds']:>7.1f} {c['loss']:>7.3f} "

@@ -4,7 +4,7 @@ Makes (or reuses) a synthetic dataset of ``--images`` test scenes in ``--work``,
 ``yolo-pc-n`` checkpoints unless ``--weights`` gives them (untrained ones detect little, so a
 trained pair is the fairer test: ``--weights A B``), then runs ``yolopc report`` on the test
 split ``--repeat`` times and times each whole command (model loading, prediction, scoring,
-figures, gallery, page). The issue's target: under 2 minutes on 2 CPU cores.
+figures, gallery, page). The target: under 2 minutes on 2 CPU cores.
 
     python benchmarks/report_speed.py --weights runs/a/weights/best.pt runs/b/weights/best.pt
 """

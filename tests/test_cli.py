@@ -45,6 +45,32 @@ def test_augment_below_the_originals_is_refused(tmp_path, capsys):
     assert "below" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(("args", "yaml_text", "weights"), [
+    ([], None, "yolo-pc-n-synth"),  # nothing named: the shipped pretrained nano
+    (["--model", "yolo-pc-n"], None, None),  # a preset: from scratch
+    (["--model", "ghost-n"], None, None),
+    (["--weights", "none"], None, "none"),
+    (["--weights", "my.pt"], None, "my.pt"),
+    (["weights=none"], None, "none"),
+    (["model=yolo-pc-s"], None, None),
+    ([], "epochs: 3\n", "yolo-pc-n-synth"),
+    ([], "model: yolo-pc-n\nweights: null\n", None),  # a run's config.yaml replays as it was
+])
+def test_train_starts_from_the_shipped_weights_unless_told_otherwise(
+        tmp_path, monkeypatch, capsys, args, yaml_text, weights):
+    import yolopc.engine.fit as fit_module
+
+    seen = []
+    monkeypatch.setattr(fit_module, "fit", lambda config: seen.append(config) or tmp_path)
+    if yaml_text is not None:
+        (tmp_path / "settings.yaml").write_text(yaml_text)
+        args = [*args, "--config", str(tmp_path / "settings.yaml")]
+    assert main(["train", "--data", "d.yaml", *args]) == 0
+    assert seen[0].weights == weights
+    said = "starting from the shipped weights yolo-pc-n-synth" in capsys.readouterr().out
+    assert said == (weights == "yolo-pc-n-synth")
+
+
 def test_demo_command_defaults_are_the_demo_options():
     from dataclasses import asdict
 

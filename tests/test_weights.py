@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -81,7 +82,8 @@ def test_the_shipped_weights_load_offline_match_their_hash_and_find_shoots() -> 
     assert info["name"] == "yolo-pc-n-synth" and info["corpus"]["generator"].endswith("--broad")
     assert state_sha256(checkpoint["model_state"]) == info["weights_sha256"]
     model = YOLOPC.load("yolo-pc-n-synth")
-    assert model.model.config.kpt_detail == preset("yolo-pc-n").kpt_detail  # today's nano
+    nano = preset("yolo-pc-n")  # today's nano, its anchors re-fitted to the corpus
+    assert replace(model.model.config, anchors=nano.anchors) == nano
     scene = generate_scene(3, seed=5)  # a seed the corpus (1000) never drew
     (result,) = model.predict(scene.image, imgsz=320)
     boxes = np.array([s.box for s in scene.shoots])

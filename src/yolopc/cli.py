@@ -183,14 +183,20 @@ def run_analyze_assignment(args: argparse.Namespace) -> int:
 # --- train and val ---------------------------------------------------------------
 
 
+START_WEIGHTS = "yolo-pc-n-synth"
+"""What ``yolopc train`` starts from when nothing names a network or weights: the shipped
+pretrained nano (measured better than scratch at 5 and 30 CPU minutes, docs/models.md)."""
+
+
 def add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a model on a dataset",
                        description="Train; any TrainConfig field can be set as key=value "
                                    "(e.g. lr0=0.005 mosaic=0 optimizer=AdamW).")
     p.add_argument("--data", help="dataset.yaml (or its folder)")
     which = p.add_mutually_exclusive_group()
-    which.add_argument("--model", help="preset to train from scratch (default yolo-pc-n)")
-    which.add_argument("--weights", help="checkpoint to start from, or yolo-pc-n-synth (shipped)")
+    which.add_argument("--model", help="preset to train from scratch (yolo-pc-n, yolo-pc-s, ...)")
+    which.add_argument("--weights", help=f"checkpoint to start from, a shipped name, or none: "
+                                         f"scratch (default {START_WEIGHTS}, shipped)")
     p.add_argument("--config", type=Path, help="a YAML file of training settings")
     p.add_argument("--epochs", type=int)
     p.add_argument("--imgsz", type=int)
@@ -217,6 +223,10 @@ def run_train(args: argparse.Namespace) -> int:
                                            "patience", "seed")
              if getattr(args, k) is not None}
     config = config.with_overrides(given).with_overrides(args.overrides)
+    if not args.resume and not names_a_start(args):
+        config = dataclasses.replace(config, weights=START_WEIGHTS)
+        print(f"starting from the shipped weights {START_WEIGHTS} (--weights none, or --model "
+              f"PRESET: from scratch)")
     if args.resume:
         config = dataclasses.replace(config, resume=args.resume)
     elif not config.data:
@@ -224,6 +234,19 @@ def run_train(args: argparse.Namespace) -> int:
     run = fit(config)
     print(f"run folder: {run}  (weights/best.pt, results.csv, results.png)")
     return 0
+
+
+def names_a_start(args: argparse.Namespace) -> bool:
+    """Whether ``--model``, ``--weights``, a ``model=`` / ``weights=`` setting or the
+    ``--config`` file (a run's config.yaml among them) says what training starts from."""
+    from yolopc.config import parse_overrides
+
+    keys = set(parse_overrides(args.overrides))
+    if args.config:
+        import yaml
+
+        keys |= set(yaml.safe_load(Path(args.config).read_text()) or {})
+    return args.model is not None or args.weights is not None or bool(keys & {"model", "weights"})
 
 
 def add_val(sub: argparse._SubParsersAction) -> None:

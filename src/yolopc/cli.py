@@ -223,14 +223,14 @@ def run_train(args: argparse.Namespace) -> int:
                                            "patience", "seed")
              if getattr(args, k) is not None}
     config = config.with_overrides(given).with_overrides(args.overrides)
-    if not args.resume and not names_a_start(args):
-        config = dataclasses.replace(config, weights=START_WEIGHTS)
-        print(f"starting from the shipped weights {START_WEIGHTS} (--weights none, or --model "
-              f"PRESET: from scratch)")
     if args.resume:
         config = dataclasses.replace(config, resume=args.resume)
     elif not config.data:
         raise ValueError("--data is required (a dataset.yaml written by yolopc convert)")
+    elif not names_a_start(args):
+        config = dataclasses.replace(config, weights=START_WEIGHTS)
+        print(f"starting from the shipped weights {START_WEIGHTS} (--weights none, or --model "
+              f"PRESET: from scratch)")
     run = fit(config)
     print(f"run folder: {run}  (weights/best.pt, results.csv, results.png)")
     return 0

@@ -71,6 +71,12 @@ def test_train_starts_from_the_shipped_weights_unless_told_otherwise(
     assert said == (weights == "yolo-pc-n-synth")
 
 
+def test_train_without_data_is_refused_before_anything_starts(capsys):
+    assert main(["train", "--epochs", "1"]) == 2
+    out, err = capsys.readouterr()
+    assert "--data is required" in err and "starting from" not in out
+
+
 def test_demo_command_defaults_are_the_demo_options():
     from dataclasses import asdict
 

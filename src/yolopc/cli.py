@@ -185,7 +185,7 @@ def run_analyze_assignment(args: argparse.Namespace) -> int:
 
 START_WEIGHTS = "yolo-pc-n-synth"
 """What ``yolopc train`` starts from when nothing names a network or weights: the shipped
-pretrained nano (measured better than scratch at 5 and 30 CPU minutes, docs/models.md)."""
+pretrained nano (measured better than scratch at 5, 15 and 30 CPU minutes, docs/models.md)."""
 
 
 def add_train(sub: argparse._SubParsersAction) -> None:

@@ -11,6 +11,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import warnings
 from pathlib import Path
 
 import cv2
@@ -276,9 +277,11 @@ def test_an_unsafe_pickle_is_refused_without_advice_to_trust_it(tmp_path):
 
     path = tmp_path / "evil.pt"
     path.write_bytes(pickle.dumps({"format": "yolopc-checkpoint", "x": Payload()}))
-    with pytest.raises(CheckpointError) as error:
+    with pytest.raises(CheckpointError) as error, warnings.catch_warnings(record=True) as shown:
+        warnings.simplefilter("always")
         load_checkpoint(path)
     assert "evil.pt" in str(error.value) and "weights_only=False" not in str(error.value)
+    assert not [w for w in shown if "pickle" in str(w.message)]  # the error says it all
 
 
 # --- camera intrinsics: never an invalid JSON number -------------------------------------

@@ -24,7 +24,7 @@ from yolopc.cli_deploy import (
 from yolopc.cli_report import add_report
 from yolopc.cli_synth import add_synth
 from yolopc.cli_track import add_track
-from yolopc.demo_options import DemoOptions
+from yolopc.demo_options import START_WEIGHTS, DemoOptions
 
 
 def _sigmas(text: str) -> tuple[float, ...]:
@@ -181,11 +181,6 @@ def run_analyze_assignment(args: argparse.Namespace) -> int:
 
 
 # --- train and val ---------------------------------------------------------------
-
-
-START_WEIGHTS = "yolo-pc-n-synth"
-"""What ``yolopc train`` starts from when nothing names a network or weights: the shipped
-pretrained nano (measured better than scratch at 5, 15 and 30 CPU minutes, docs/models.md)."""
 
 
 def add_train(sub: argparse._SubParsersAction) -> None:

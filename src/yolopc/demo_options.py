@@ -5,6 +5,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+START_WEIGHTS = "yolo-pc-n-synth"
+"""The shipped weights that ``yolopc train`` and ``yolopc demo`` start from when nothing names a
+network or weights: the pretrained nano (measured better than scratch at 5, 15 and 30 CPU
+minutes, docs/models.md)."""
+
 
 @dataclass
 class DemoOptions:
@@ -25,4 +30,4 @@ class DemoOptions:
     seed: int = 0
     workers: int = -1
     progress: bool = True
-    weights: str | None = "yolo-pc-n-synth"
+    weights: str | None = START_WEIGHTS

@@ -10,6 +10,7 @@ Keys: ``format`` (``"yolopc-checkpoint"``), ``format_version``, ``model_state`` 
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -71,7 +72,9 @@ def load_checkpoint(path: Path | str) -> dict[str, Any]:
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
     try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # a pickle not written by torch.save: refused below
+            warnings.filterwarnings("ignore", "Detected pickle protocol", UserWarning)
+            checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # arbitrary bytes can fail inside the unpickler in many ways
         if "weights only load failed" in str(error).lower():
             raise CheckpointError(f"{path}: holds Python objects besides tensors and plain data; "

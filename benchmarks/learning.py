@@ -14,7 +14,8 @@ own predictor); the wall time of the epoch (training and the trainer's own valid
 harness's scoring); the mean gradient norm before clipping per module group; the predictions
 assigned per target at each level. Then the best checkpoint of each run is scored on the test
 split by ``yolopc val`` (Ultralytics' predictions as a COCO results file through ``--gt`` /
-``--predictions``).
+``--predictions``, with ``--depth`` / ``--camera`` where the split has depth maps, so that every
+model's picking point is also measured in mm).
 
     python benchmarks/learning.py --synth 240 --epochs 30 --imgsz 320 --batch 16
     python benchmarks/learning.py --data /data/tea/dataset.yaml --models yolo-pc-n \\
@@ -145,6 +146,15 @@ def yolopc_val(arguments: list[str], folder: Path) -> dict[str, Any]:
     if done.returncode:
         raise RuntimeError(f"{' '.join(command)} failed:\n{done.stderr}")
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def depth_arguments(info: Any, split: str) -> list[str]:
+    """``--depth DIR --camera FILE`` of a dataset's split (``depth/{split}/`` and
+    ``camera.json``) where it has both, for the picking point's error in mm of a results file;
+    else nothing."""
+    folder, camera = info.root / "depth" / split, info.root / "camera.json"
+    return ["--depth", str(folder), "--camera", str(camera)] if (
+        folder.is_dir() and camera.is_file()) else []
 
 
 # --- yolopc ----------------------------------------------------------------------------
@@ -356,8 +366,8 @@ def run_peer(name: str, data: Path, args: argparse.Namespace, runs: Path) -> dic
     results = runs / "ultralytics" / name / "test_predictions.json"
     results.write_text(json.dumps(coco_results(
         {by_name[file]: predictions for file, predictions in found.items()})))
-    test = yolopc_val(["--gt", str(truth_path), "--predictions", str(results)],
-                      runs / "val" / name)
+    test = yolopc_val(["--gt", str(truth_path), "--predictions", str(results),
+                       *depth_arguments(info, "test")], runs / "val" / name)
     return {"label": name, "model": name, "peer": True, "overrides": {},
             "recipe": {"optimizer": str(trainer.args.optimizer),
                        "lr0": float(trainer.args.lr0)},

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -130,7 +131,47 @@ def test_val_checkpoint_reads_the_depth_maps_it_is_given(synthetic_dataset, tmp_
     assert main([*command, "--camera", str(tmp_path / "none.json")]) == 2
     assert "no camera intrinsics" in capsys.readouterr().err
     assert main(["val", "--gt", "a.json", "--predictions", "b.json", "--depth", "d"]) == 2
-    assert "--depth and --camera go with --weights" in capsys.readouterr().err
+    assert "--depth DIR and --camera FILE go together" in capsys.readouterr().err
+
+
+def test_val_of_a_results_file_reports_the_picking_point_in_mm(synthetic_dataset, tmp_path,
+                                                                 capsys):
+    """Another model's COCO results scored with the split's depth maps: the labels themselves
+    are 0 mm off; every picking point moved 4 px to the right is off by 4 px and, at the depth
+    under it, by 4 * depth / fx mm (the fronto-parallel shift of a pinhole camera), give or take
+    the depth read a few pixels around the point."""
+    import cv2
+    import numpy as np
+    truth = synthetic_dataset / "annotations" / "train.json"
+    document = json.loads(truth.read_text())
+    results = [{"image_id": a["image_id"], "category_id": a["category_id"], "bbox": a["bbox"],
+                "score": 1.0, "keypoints": list(a["keypoints"])} for a in document["annotations"]]
+    exact, moved = tmp_path / "exact.json", tmp_path / "moved.json"
+    exact.write_text(json.dumps(results))
+    for result in results:
+        result["keypoints"][15] += 4.0  # slot 5, the picking point: x
+    moved.write_text(json.dumps(results))
+    command = ["val", "--gt", str(truth), "--depth", str(synthetic_dataset / "depth" / "train"),
+               "--camera", str(synthetic_dataset / "camera.json"), "--json"]
+    capsys.readouterr()
+    assert main([*command, "--predictions", str(exact)]) == 0
+    mm = json.loads(capsys.readouterr().out)["picking_point_mm"]
+    assert mm["count"] == len(results) > 0 and mm["no_depth"] == 0 and mm["median"] < 0.01
+    assert main([*command, "--predictions", str(moved)]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    assert metrics["picking_point_px"]["median"] == pytest.approx(4.0, abs=1e-6)
+    fx = json.loads((synthetic_dataset / "camera.json").read_text())["fx"]
+    names = {image["id"]: Path(image["file_name"]).stem for image in document["images"]}
+    expected = []
+    for ann in document["annotations"]:
+        x, y = ann["keypoints"][15:17]
+        depth = cv2.imread(str(synthetic_dataset / "depth" / "train"
+                               / f"{names[ann['image_id']]}_depth.png"), cv2.IMREAD_UNCHANGED)
+        expected.append(4.0 * float(depth[round(y), round(x)]) / fx)
+    assert metrics["picking_point_mm"]["median"] == pytest.approx(np.median(expected), rel=0.25)
+    assert main(["val", "--gt", str(truth), "--predictions", str(exact), "--depth",
+                 str(tmp_path / "none"), "--camera", str(synthetic_dataset / "camera.json")]) == 2
+    assert "none: no such folder of depth maps" in capsys.readouterr().err
 
 
 def test_val_gives_each_shoot_one_grade_unless_asked_for_per_class_nms(

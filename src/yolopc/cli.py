@@ -265,7 +265,8 @@ def add_val(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--predictions", type=Path, help="COCO results file of any model")
     p.add_argument("--depth", type=Path,
                    help="folder of the split's depth maps (NAME_depth.png in mm, or .npy), for "
-                        "the picking point's error in mm (default: the dataset's depth/SPLIT/)")
+                        "the picking point's error in mm (default: the dataset's depth/SPLIT/; "
+                        "with --gt and --predictions, give it and --camera)")
     p.add_argument("--camera", type=Path,
                    help="camera intrinsics JSON of the depth maps (default: the dataset's "
                         "camera.json)")
@@ -283,12 +284,19 @@ def run_val(args: argparse.Namespace) -> int:
     if args.gt or args.predictions:
         if not (args.gt and args.predictions):
             raise ValueError("--gt and --predictions go together")
+        depth = None
         if args.depth or args.camera:
-            raise ValueError("--depth and --camera go with --weights and --data, not with "
-                             "--gt and --predictions")
+            if not (args.depth and args.camera):
+                raise ValueError("with --gt and --predictions, --depth DIR and --camera FILE go "
+                                 "together (there is no dataset to find the other in)")
+            from yolopc.data.depth_maps import DepthMaps, read_camera
+
+            if not args.depth.is_dir():
+                raise FileNotFoundError(f"{args.depth}: no such folder of depth maps")
+            depth = DepthMaps(args.depth, read_camera(args.camera))
         from yolopc.metrics.coco_files import evaluate_coco_files
 
-        metrics = evaluate_coco_files(args.gt, args.predictions, sigmas=args.sigmas)
+        metrics = evaluate_coco_files(args.gt, args.predictions, sigmas=args.sigmas, depth=depth)
     else:
         if not (args.weights and args.data):
             raise ValueError("give --weights and --data (or --gt and --predictions)")

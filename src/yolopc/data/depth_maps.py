@@ -8,6 +8,7 @@ after its image (:func:`find_depth`); the camera is a JSON object with the pinho
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -54,3 +55,20 @@ def read_camera(path: str | Path) -> dict[str, Any]:
     except ValueError as error:
         raise ValueError(f"{path}: {error}") from None
     return camera
+
+
+@dataclass(frozen=True)
+class DepthMaps:
+    """The folder of a split's depth maps and the intrinsics of the camera that took them
+    (``fx``, ``fy``, ``cx``, ``cy`` pixels, optionally ``width``, ``height``, ``depth_unit``)."""
+
+    folder: Path
+    camera: dict[str, Any]
+
+    def read(self, image_path: str | Path, size: tuple[int, int]) -> np.ndarray | None:
+        """The (H, W) depth map of the image at ``image_path`` (found as
+        :func:`find_depth` finds it), None when it has none.
+        ``size``: the image's (width, height); a map of another size is a ValueError that names
+        its file."""
+        found = find_depth(self.folder, Path(image_path))
+        return None if found is None else read_depth(found, size)

@@ -11,7 +11,6 @@ dataset, :func:`split_depth_maps`).
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +20,7 @@ from torch import nn
 
 from yolopc import schema
 from yolopc.data.convert import CAMERA_FILE
-from yolopc.data.depth_maps import find_depth, read_camera, read_depth
+from yolopc.data.depth_maps import DepthMaps, read_camera
 from yolopc.data.formats import DatasetInfo, Shoots
 from yolopc.data.transforms import letterbox_to_original
 from yolopc.detections import Detections
@@ -54,23 +53,6 @@ def coco_ground_truth(dataset: Any) -> dict[str, Any] | None:
         return None
     return {image.file_name: image for image in load_coco_ground_truth(info.coco_path(split))
             .values()}
-
-
-@dataclass(frozen=True)
-class DepthMaps:
-    """The folder of a split's depth maps and the intrinsics of the camera that took them
-    (``fx``, ``fy``, ``cx``, ``cy`` pixels, optionally ``width``, ``height``, ``depth_unit``)."""
-
-    folder: Path
-    camera: dict[str, Any]
-
-    def read(self, image_path: str | Path, size: tuple[int, int]) -> np.ndarray | None:
-        """The (H, W) depth map of the image at ``image_path`` (found as
-        :func:`~yolopc.data.depth_maps.find_depth` finds it), None when it has none.
-        ``size``: the image's (width, height); a map of another size is a ValueError that names
-        its file."""
-        found = find_depth(self.folder, Path(image_path))
-        return None if found is None else read_depth(found, size)
 
 
 def split_depth_maps(info: DatasetInfo, split: str, depth: str | Path | None = None,

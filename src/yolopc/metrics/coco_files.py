@@ -3,6 +3,9 @@
 - Ground truth: ``annotations/{split}.json`` as a converted dataset holds it (docs/design.md
   section 6): categories as ``formats.coco_categories`` (ids 1 and 2, six keypoint slots each),
   images with a ``lighting`` bin, annotations with ``occlusion`` (a fraction, or null).
+- Depth (optional): a folder of the images' depth maps and the camera
+  (:class:`~yolopc.data.depth_maps.DepthMaps`), found by each image's ``file_name`` and read at
+  its ``width`` x ``height``, for the picking point's error in millimetres.
 - Results: the standard COCO results format, a JSON list of
   ``{"image_id", "category_id", "bbox": [x, y, w, h], "score", "keypoints": [x, y, v] * 6}``
   in pixels (``v`` is the keypoint confidence; no metric reads it).
@@ -21,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from yolopc import schema
+from yolopc.data.depth_maps import DepthMaps
 from yolopc.data.formats import Shoots, shoots_from_coco
 from yolopc.detections import Detections
 from yolopc.metrics.breakdown import LIGHTING_ORDER, Evaluator
@@ -32,12 +36,15 @@ CATEGORY_IDS = tuple(schema.coco_category_id(k) for k in range(schema.NUM_CLASSE
 
 @dataclass
 class CocoImage:
-    """One image of a COCO ground-truth file: its id, file name, shoots and lighting bin."""
+    """One image of a COCO ground-truth file: its id, file name, shoots, lighting bin and
+    size in pixels (None where the file does not give it)."""
 
     image_id: int
     file_name: str
     shoots: Shoots
     lighting: str | None
+    width: int | None = None
+    height: int | None = None
 
 
 def load_coco_ground_truth(path: str | Path) -> dict[int, CocoImage]:
@@ -74,7 +81,8 @@ def load_coco_ground_truth(path: str | Path) -> dict[int, CocoImage]:
         annotations[ann["image_id"]].append(ann)
     return {
         image_id: CocoImage(image_id, str(image.get("file_name", "")),
-                            shoots_from_coco(annotations[image_id]), image.get("lighting"))
+                            shoots_from_coco(annotations[image_id]), image.get("lighting"),
+                            image.get("width"), image.get("height"))
         for image_id, image in images.items()
     }
 
@@ -139,19 +147,32 @@ def evaluate_coco_files(
     sigmas: Sequence[float] | None = None,
     max_detections: int = MAX_DETECTIONS,
     breakdowns: bool = True,
+    depth: DepthMaps | None = None,
 ) -> dict:
     """Every metric of a COCO results file against a COCO ground-truth file.
 
     ``sigmas``: the dataset's ``eval_oks_sigmas`` (``formats.load_dataset_yaml``); None means
-    ``schema.DEFAULT_EVAL_OKS_SIGMAS``.
+    ``schema.DEFAULT_EVAL_OKS_SIGMAS``. ``depth``: the images' depth maps and camera, for the
+    picking point's error in mm (an image without a map counts as ``no_depth``); the ground
+    truth must then give each image's ``file_name``, ``width`` and ``height``.
     """
     ground_truth = load_coco_ground_truth(gt_path)
     predictions = load_coco_results(results_path, ground_truth)
     evaluator = Evaluator(schema.DEFAULT_EVAL_OKS_SIGMAS if sigmas is None else sigmas,
                           max_detections, breakdowns)
     for image_id, image in ground_truth.items():
-        evaluator.update(image.shoots, predictions[image_id], image_id, image.lighting)
+        depth_mm = _depth_of(gt_path, image, depth) if depth is not None else None
+        evaluator.update(image.shoots, predictions[image_id], image_id, image.lighting,
+                         depth_mm=depth_mm, camera=None if depth_mm is None else depth.camera)
     return evaluator.compute()
+
+
+def _depth_of(gt_path: str | Path, image: CocoImage, depth: DepthMaps) -> np.ndarray | None:
+    size = (image.width, image.height)
+    if not image.file_name or not all(isinstance(v, int) and v > 0 for v in size):
+        raise ValueError(f"{gt_path}: image {image.image_id} needs a file_name, width and "
+                         f"height to find and check its depth map")
+    return depth.read(image.file_name, size)
 
 
 def _read_json(path: Path) -> Any:

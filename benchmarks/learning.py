@@ -67,7 +67,7 @@ from helpers import RESULTS, WORK, cpu_name, model_config, package_version
 from helpers.peers import is_peer, offline_ultralytics, ultralytics_predictions
 from yolopc.config import TrainConfig, parse_overrides
 from yolopc.data.augment import augment_dataset, format_augment_report
-from yolopc.data.convert import ConvertOptions, convert_labelme
+from yolopc.data.convert import CAMERA_FILE, ConvertOptions, convert_labelme
 from yolopc.data.formats import load_dataset_yaml
 from yolopc.data.synth import synthesize
 from yolopc.engine.fit import fit
@@ -152,7 +152,7 @@ def depth_arguments(info: Any, split: str) -> list[str]:
     """``--depth DIR --camera FILE`` of a dataset's split (``depth/{split}/`` and
     ``camera.json``) where it has both, for the picking point's error in mm of a results file;
     else nothing."""
-    folder, camera = info.root / "depth" / split, info.root / "camera.json"
+    folder, camera = info.root / "depth" / split, info.root / CAMERA_FILE
     return ["--depth", str(folder), "--camera", str(camera)] if (
         folder.is_dir() and camera.is_file()) else []
 

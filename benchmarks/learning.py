@@ -14,8 +14,8 @@ own predictor); the wall time of the epoch (training and the trainer's own valid
 harness's scoring); the mean gradient norm before clipping per module group; the predictions
 assigned per target at each level. Then the best checkpoint of each run is scored on the test
 split by ``yolopc val`` (Ultralytics' predictions as a COCO results file through ``--gt`` /
-``--predictions``, with ``--depth`` / ``--camera`` where the split has depth maps, so that every
-model's picking point is also measured in mm).
+``--predictions``, with ``--data`` for the split's depth maps, so that every model's picking
+point is also measured in mm where the split has them).
 
     python benchmarks/learning.py --synth 240 --epochs 30 --imgsz 320 --batch 16
     python benchmarks/learning.py --data /data/tea/dataset.yaml --models yolo-pc-n \\
@@ -67,7 +67,7 @@ from helpers import RESULTS, WORK, cpu_name, model_config, package_version
 from helpers.peers import is_peer, offline_ultralytics, ultralytics_predictions
 from yolopc.config import TrainConfig, parse_overrides
 from yolopc.data.augment import augment_dataset, format_augment_report
-from yolopc.data.convert import CAMERA_FILE, ConvertOptions, convert_labelme
+from yolopc.data.convert import ConvertOptions, convert_labelme
 from yolopc.data.formats import load_dataset_yaml
 from yolopc.data.synth import synthesize
 from yolopc.engine.fit import fit
@@ -146,15 +146,6 @@ def yolopc_val(arguments: list[str], folder: Path) -> dict[str, Any]:
     if done.returncode:
         raise RuntimeError(f"{' '.join(command)} failed:\n{done.stderr}")
     return json.loads(done.stdout.strip().splitlines()[-1])
-
-
-def depth_arguments(info: Any, split: str) -> list[str]:
-    """``--depth DIR --camera FILE`` of a dataset's split (``depth/{split}/`` and
-    ``camera.json``) where it has both, for the picking point's error in mm of a results file;
-    else nothing."""
-    folder, camera = info.root / "depth" / split, info.root / CAMERA_FILE
-    return ["--depth", str(folder), "--camera", str(camera)] if (
-        folder.is_dir() and camera.is_file()) else []
 
 
 # --- yolopc ----------------------------------------------------------------------------
@@ -366,8 +357,8 @@ def run_peer(name: str, data: Path, args: argparse.Namespace, runs: Path) -> dic
     results = runs / "ultralytics" / name / "test_predictions.json"
     results.write_text(json.dumps(coco_results(
         {by_name[file]: predictions for file, predictions in found.items()})))
-    test = yolopc_val(["--gt", str(truth_path), "--predictions", str(results),
-                       *depth_arguments(info, "test")], runs / "val" / name)
+    test = yolopc_val(["--gt", str(truth_path), "--predictions", str(results), "--data",
+                       str(data), "--split", "test"], runs / "val" / name)
     return {"label": name, "model": name, "peer": True, "overrides": {},
             "recipe": {"optimizer": str(trainer.args.optimizer),
                        "lr0": float(trainer.args.lr0)},

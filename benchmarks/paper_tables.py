@@ -51,14 +51,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from helpers import RESULTS, WORK, cpu_name, package_version
 from helpers.keypointrcnn import build_keypointrcnn, predict_keypointrcnn, train_keypointrcnn
 from helpers.peers import is_peer, offline_ultralytics, peer_model
-from learning import (
-    code_version,
-    depth_arguments,
-    run_ours,
-    run_peer,
-    synthetic_dataset,
-    yolopc_val,
-)
+from learning import code_version, run_ours, run_peer, synthetic_dataset, yolopc_val
 from yolopc.data.formats import load_dataset_yaml
 from yolopc.metrics.coco_files import coco_results
 from yolopc.models.summary import model_info
@@ -192,9 +185,9 @@ def run_keypointrcnn(data: Path, args: argparse.Namespace, runs: Path) -> dict[s
     results = folder / "test_predictions.json"
     results.write_text(json.dumps(coco_results(
         predict_keypointrcnn(trained["model"], data, "test"))))
-    info = load_dataset_yaml(data)
-    test = yolopc_val(["--gt", str(info.coco_path("test")), "--predictions", str(results),
-                       *depth_arguments(info, "test")], runs / "val" / KEYPOINT_RCNN)
+    truth = load_dataset_yaml(data).coco_path("test")
+    test = yolopc_val(["--gt", str(truth), "--predictions", str(results), "--data", str(data),
+                       "--split", "test"], runs / "val" / KEYPOINT_RCNN)
     return {"label": KEYPOINT_RCNN, "model": KEYPOINT_RCNN, "peer": True, "overrides": {},
             "recipe": trained["recipe"], "budget": budget,
             "train_seconds": trained["train_seconds"],

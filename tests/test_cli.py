@@ -157,6 +157,9 @@ def test_val_of_a_results_file_reports_the_picking_point_in_mm(synthetic_dataset
     assert main([*command, "--predictions", str(exact)]) == 0
     mm = json.loads(capsys.readouterr().out)["picking_point_mm"]
     assert mm["count"] == len(results) > 0 and mm["no_depth"] == 0 and mm["median"] < 0.01
+    assert main(["val", "--gt", str(truth), "--predictions", str(exact), "--data",
+                 str(synthetic_dataset), "--split", "train", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["picking_point_mm"] == mm  # the dataset's maps
     assert main([*command, "--predictions", str(moved)]) == 0
     metrics = json.loads(capsys.readouterr().out)
     assert metrics["picking_point_px"]["median"] == pytest.approx(4.0, abs=1e-6)

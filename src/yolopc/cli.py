@@ -248,7 +248,8 @@ def add_val(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("val", help="box and pose metrics of a model, or of a COCO results file")
     p.add_argument("--weights", type=Path,
                    help="checkpoint (.pt) or exported model (.onnx, float or int8) to evaluate")
-    p.add_argument("--data", help="dataset.yaml (or its folder)")
+    p.add_argument("--data", help="dataset.yaml (or its folder); with --gt and --predictions, "
+                                  "the dataset whose split's depth maps give the mm")
     p.add_argument("--split", default="val", choices=("train", "val", "test"))
     p.add_argument("--imgsz", type=input_size, help="input size (default: the checkpoint's)")
     p.add_argument("--batch", type=positive, default=16)
@@ -266,7 +267,7 @@ def add_val(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--depth", type=Path,
                    help="folder of the split's depth maps (NAME_depth.png in mm, or .npy), for "
                         "the picking point's error in mm (default: the dataset's depth/SPLIT/; "
-                        "with --gt and --predictions, give it and --camera)")
+                        "with --gt and --predictions: --data's, or give it and --camera)")
     p.add_argument("--camera", type=Path,
                    help="camera intrinsics JSON of the depth maps (default: the dataset's "
                         "camera.json)")
@@ -285,15 +286,12 @@ def run_val(args: argparse.Namespace) -> int:
         if not (args.gt and args.predictions):
             raise ValueError("--gt and --predictions go together")
         depth = None
-        if args.depth or args.camera:
-            if not (args.depth and args.camera):
-                raise ValueError("with --gt and --predictions, --depth DIR and --camera FILE go "
-                                 "together (there is no dataset to find the other in)")
-            from yolopc.data.depth_maps import DepthMaps, read_camera
+        if args.data or args.depth or args.camera:  # the depth maps of --data's split, or these
+            from yolopc.data.formats import load_dataset_yaml
+            from yolopc.engine.evaluate import split_depth_maps
 
-            if not args.depth.is_dir():
-                raise FileNotFoundError(f"{args.depth}: no such folder of depth maps")
-            depth = DepthMaps(args.depth, read_camera(args.camera))
+            info = load_dataset_yaml(args.data) if args.data else None
+            depth = split_depth_maps(info, args.split, args.depth, args.camera)
         from yolopc.metrics.coco_files import evaluate_coco_files
 
         metrics = evaluate_coco_files(args.gt, args.predictions, sigmas=args.sigmas, depth=depth)

@@ -55,14 +55,17 @@ def coco_ground_truth(dataset: Any) -> dict[str, Any] | None:
             .values()}
 
 
-def split_depth_maps(info: DatasetInfo, split: str, depth: str | Path | None = None,
+def split_depth_maps(info: DatasetInfo | None, split: str, depth: str | Path | None = None,
                      camera: str | Path | None = None) -> DepthMaps | None:
     """The depth maps of a dataset's split: ``depth/{split}/`` of the dataset (or the folder
     ``depth``) with ``camera.json`` of the dataset (or the file ``camera``).
 
     None when the dataset has no such folder or no camera file and neither was given; a folder
-    or camera that was given but is missing, or lacks its counterpart, is an error.
+    or camera that was given but is missing, or lacks its counterpart, is an error. Without a
+    dataset (``info`` None) both ``depth`` and ``camera`` must be given.
     """
+    if info is None and (depth is None or camera is None):
+        raise ValueError("without a dataset (--data), --depth DIR and --camera FILE go together")
     folder = Path(depth) if depth is not None else info.root / "depth" / split
     camera_path = Path(camera) if camera is not None else info.root / CAMERA_FILE
     if not folder.is_dir():

@@ -1,7 +1,9 @@
 """Building blocks shared by the YOLOv7-w6-pose network and its YOLO-PC variants.
 
-``Conv`` is YOLO's CBS (Conv2d + BatchNorm + SiLU). Every block here can fold its BatchNorm into
-its convolution with ``fuse()`` for faster inference; fused and unfused outputs agree.
+``Conv`` is YOLO's CBS (Conv2d + BatchNorm + SiLU); in training it runs BatchNorm and SiLU
+as one step that keeps less for backward (:mod:`yolopc.models.bn_silu`). Every block here can
+fold its BatchNorm into its convolution with ``fuse()`` for faster inference; fused and unfused
+outputs agree.
 """
 
 from __future__ import annotations
@@ -10,6 +12,8 @@ import math
 
 import torch
 from torch import nn
+
+from yolopc.models.bn_silu import batch_norm_silu, can_fuse
 
 
 def autopad(k: int | tuple[int, int], p: int | tuple[int, int] | None = None
@@ -45,7 +49,10 @@ class Conv(nn.Module):
         self.act: nn.Module = nn.SiLU() if act else nn.Identity()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.act(self.bn(self.conv(x)))
+        y = self.conv(x)
+        if can_fuse(self.bn, self.act, y):  # training: keeps y alone for backward
+            return batch_norm_silu(y, self.bn)
+        return self.act(self.bn(y))
 
     def fuse(self) -> None:
         """Fold the BatchNorm into the convolution (inference only)."""

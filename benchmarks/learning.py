@@ -38,9 +38,11 @@ the layout spread (``kpt_spread_ratio``: the spread of the predicted keypoints a
 box over that of the true ones; 0 is one mean layout for every shoot).
 
 ``--minutes M`` trains each model for about M minutes instead (``time_limit`` for yolopc,
-``time`` for Ultralytics) and skips the per-epoch scoring of the peers, which would eat into
-their budget. ``--append`` keeps the runs of an earlier call in the JSON (same data and
-settings) and replaces those with the same label, so a ladder can grow one run at a time.
+``time`` for Ultralytics). Scoring a peer's epoch would eat into its budget, so Ultralytics
+keeps a checkpoint of every epoch (``save_period=1``) and each is scored on val once the
+budget is spent, then deleted (``--no-peer-curves``: none kept, no peer curves).
+``--append`` keeps the runs of an earlier call in the JSON (same data and settings) and
+replaces those with the same label, so a ladder can grow one run at a time.
 
 Prints a table, writes ``--out`` (default ``docs/results/learning.json``) and
 ``learning_curves.png`` beside it: each metric against the epoch and against seconds, one line
@@ -62,6 +64,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from helpers import RESULTS, WORK, cpu_name, model_config, package_version
 from helpers.peers import is_peer, offline_ultralytics, ultralytics_predictions
@@ -316,9 +319,7 @@ class PeerProbe:
                           for k, v in self.positive_sums.items()},
         }
         if self.score_epochs:
-            metrics = score(ultralytics_predictions(Path(trainer.last), self.val_images,
-                                                    self.args.imgsz), self.truth, self.sigmas)
-            record.update(epoch_record(metric_columns(metrics)))
+            record.update(self.val_record(Path(trainer.last)))
         self.epochs.append(record)
         self.grad_sums, self.grad_steps = {}, 0
         self.positive_sums, self.positive_batches = {}, 0
@@ -330,6 +331,21 @@ class PeerProbe:
         print(f"{trainer.args.name}: {shown}", flush=True)
 
 
+    def val_record(self, weights: Path) -> dict[str, float | None]:
+        """The per-epoch curves (box and pose AP50, APK, NME, ...) of a checkpoint on val."""
+        found = ultralytics_predictions(weights, self.val_images, self.args.imgsz)
+        return epoch_record(metric_columns(score(found, self.truth, self.sigmas)))
+
+    def score_saved_epochs(self, folder: Path) -> None:
+        """After a time budget: score each epoch's checkpoint (``epoch{N}.pt`` in ``folder``,
+        kept by ``save_period=1``) into that epoch's record, and delete it."""
+        for record in tqdm(self.epochs, desc="scoring the epochs on val", unit="epoch"):
+            weights = folder / f"epoch{record['epoch']}.pt"
+            if weights.exists():
+                record.update(self.val_record(weights))
+                weights.unlink()
+
+
 def run_peer(name: str, data: Path, args: argparse.Namespace, runs: Path) -> dict[str, Any]:
     """Train an Ultralytics model from its YAML with its defaults and score it as ours."""
     offline_ultralytics()
@@ -339,6 +355,8 @@ def run_peer(name: str, data: Path, args: argparse.Namespace, runs: Path) -> dic
     model = YOLO(f"{name}.yaml", task="pose")
     probe.attach(model)
     budget = {"time": args.minutes / 60} if args.minutes else {}
+    if args.minutes and not args.no_peer_curves:
+        budget["save_period"] = 1  # every epoch's checkpoint, scored after the budget
     shutil.rmtree(runs / "ultralytics" / name, ignore_errors=True)
     started = time.perf_counter()
     model.train(data=str(data), epochs=args.epochs, imgsz=args.imgsz, batch=args.batch,
@@ -349,6 +367,8 @@ def run_peer(name: str, data: Path, args: argparse.Namespace, runs: Path) -> dic
     trainer = model.trainer
     best = Path(trainer.best) if Path(trainer.best).exists() else Path(trainer.last)
     torch.set_num_threads(args.threads)
+    if "save_period" in budget:
+        probe.score_saved_epochs(best.parent)
     info = load_dataset_yaml(data)
     truth_path = info.coco_path("test")
     by_name = {image.file_name: image_id
@@ -506,6 +526,8 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=30)
     parser.add_argument("--minutes", type=float, default=0.0,
                         help="train each model for about this long instead of --epochs")
+    parser.add_argument("--no-peer-curves", action="store_true",
+                        help="with --minutes, do not keep and score the peers' epochs")
     parser.add_argument("--imgsz", type=int, default=320)
     parser.add_argument("--batch", type=int, default=16)
     parser.add_argument("--workers", type=int, default=0, help="loader workers, every trainer")

@@ -17,7 +17,11 @@ resident set size (``VmHWM``) after loading the batch and running ``--memory-ste
     python benchmarks/train_speed.py --models yolo-pc-n --peers yolov8n-pose --steps 5
     python benchmarks/train_speed.py --models yolo-pc-n yolo-pc-n+kpt_refine=32 --peers yolov8n-pose
 
-A model ``PRESET+KEY=VALUE+...`` is the preset with those ``ModelConfig`` fields changed.
+A model ``PRESET+KEY=VALUE+...`` is the preset with those ``ModelConfig`` fields changed;
+a name ending in ``:modules`` trains its conv blocks' BatchNorm and SiLU as separate modules,
+as before :mod:`yolopc.models.bn_silu` (the same network: its memory and time against today's):
+
+    python benchmarks/train_speed.py --models yolo-pc-n yolo-pc-n:modules --peers yolov8n-pose
 
 Prints a table and writes ``docs/results/train_speed.json``.
 """
@@ -40,15 +44,18 @@ from typing import Any
 
 import torch
 
-from helpers import RESULTS, our_model
+from helpers import RESULTS, cpu_name, our_model
 from helpers.peers import is_peer, own_peak_rss_mib, peer_model
 from yolopc.config import TrainConfig
 from yolopc.data.convert import ConvertOptions, convert_labelme
 from yolopc.data.dataset import TeaShootDataset, build_dataloader
 from yolopc.data.synth import synthesize
 from yolopc.losses.criterion import training_criterion
+from yolopc.models import common
 
 OURS = ("yolo-pc-n",)
+MODULES = "modules"
+"""The model-name suffix for BatchNorm and SiLU as separate modules."""
 PEERS = ("yolov8n-pose", "yolo26n-pose")
 CLIP_NORM = 10.0
 
@@ -107,14 +114,23 @@ def training_step(name: str, batch: dict[str, Any]) -> tuple[torch.nn.Module, St
             loss, items = model.loss(inputs)
             return loss.sum(), items
     else:
+        preset, _, path = name.partition(":")
+        if path not in ("", MODULES):
+            raise SystemExit(f"{name}: the only suffix is :{MODULES}")
         # channels-last, as yolopc's fit trains (Ultralytics' trainer keeps NCHW)
-        model = our_model(name).train().to(memory_format=torch.channels_last)
+        model = our_model(preset).train().to(memory_format=torch.channels_last)
         images = batch["images"].contiguous(memory_format=torch.channels_last)
         config = TrainConfig()
         criterion = training_criterion(model, config.loss, config.imgsz)
 
         def loss_of() -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-            return criterion(model(images), batch)
+            if path != MODULES:
+                return criterion(model(images), batch)
+            fused, common.can_fuse = common.can_fuse, lambda *_: False
+            try:  # Conv then runs self.act(self.bn(y)), the modules one by one
+                return criterion(model(images), batch)
+            finally:
+                common.can_fuse = fused
 
     optimizer = optimiser(model)
 
@@ -228,7 +244,7 @@ def main() -> None:
         "warmup": args.warmup, "shoots_in_batch": shoots, "optimizer": "SGD nesterov",
         "torch": torch.__version__,
         "ultralytics": version("ultralytics"),
-        "machine": platform.processor() or platform.machine(),
+        "machine": platform.processor() or platform.machine(), "cpu": cpu_name(),
         "rows": rows}, indent=1))
     print(f"wrote {args.out}")
 

@@ -6,7 +6,7 @@ per-channel affine function of the first, so :func:`batch_norm_silu` keeps only 
 recomputes the second during the backward pass, one cheap elementwise pass. Outputs, gradients
 and running statistics are those of ``silu(bn(y))`` (to float rounding): the same kernels do
 the work. On the nano at 320 px, batch 16, this is about a quarter of the activations that a
-training step keeps (docs/models.md, "Memory").
+training step keeps (docs/models.md, "Memory of a training step").
 """
 
 from __future__ import annotations

@@ -330,7 +330,6 @@ class PeerProbe:
                           if record.get(k) is not None)
         print(f"{trainer.args.name}: {shown}", flush=True)
 
-
     def val_record(self, weights: Path) -> dict[str, float | None]:
         """The per-epoch curves (box and pose AP50, APK, NME, ...) of a checkpoint on val."""
         found = ultralytics_predictions(weights, self.val_images, self.args.imgsz)

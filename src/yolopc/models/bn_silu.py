@@ -40,7 +40,7 @@ class _BatchNormSiLU(torch.autograd.Function):
         z = torch.addcmul(shift.view(shape), y, scale.view(shape))
         grad_z = torch.ops.aten.silu_backward(grad, z)
         del z
-        mask = [ctx.needs_input_grad[0], ctx.needs_input_grad[1], ctx.needs_input_grad[2]]
+        mask = list(ctx.needs_input_grad[:3])  # grad of y, weight, bias
         grad_y, grad_weight, grad_bias = torch.ops.aten.native_batch_norm_backward(
             grad_z, y, weight, None, None, mean, invstd, True, ctx.eps, mask)
         return grad_y, grad_weight, grad_bias, None, None, None, None
